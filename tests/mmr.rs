@@ -1,0 +1,290 @@
+//! The Rust core against a plain f64 textbook MMR, and its refusals of bad input.
+
+use _core::{mmr, mmr_with_stats, CoreError, DType, MemoryIndex, Metric};
+
+struct Rng(u64);
+impl Rng {
+    fn next(&mut self) -> f32 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        (self.0 >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0
+    }
+}
+
+fn clustered(n: usize, dim: usize, clusters: usize, spread: f32, seed: u64) -> Vec<f32> {
+    let mut r = Rng(seed | 1);
+    let centres: Vec<f32> = (0..clusters * dim).map(|_| r.next()).collect();
+    (0..n)
+        .flat_map(|i| {
+            let c = i % clusters;
+            (0..dim)
+                .map(|j| centres[c * dim + j] + spread * r.next())
+                .collect::<Vec<_>>()
+        })
+        .collect()
+}
+
+/// Textbook greedy MMR in f64: O(k * n * |C|), obviously right.
+fn reference(
+    e: &[f32],
+    dim: usize,
+    q: &[f32],
+    k: usize,
+    lambda: f64,
+    cands: &[usize],
+    cosine: bool,
+) -> Vec<(usize, f64)> {
+    let norm = |v: &[f32]| v.iter().map(|&x| x as f64 * x as f64).sum::<f64>().sqrt();
+    let row = |i: usize| &e[i * dim..(i + 1) * dim];
+    let sim = |a: &[f32], b: &[f32]| {
+        let d: f64 = a.iter().zip(b).map(|(&x, &y)| x as f64 * y as f64).sum();
+        if cosine {
+            d / (norm(a) * norm(b))
+        } else {
+            d
+        }
+    };
+    let mut chosen: Vec<usize> = Vec::new();
+    let mut out = Vec::new();
+    while out.len() < k.min(cands.len()) {
+        let mut best: Option<(usize, f64)> = None;
+        for &i in cands {
+            if chosen.contains(&i) {
+                continue;
+            }
+            let red = chosen
+                .iter()
+                .map(|&j| sim(row(i), row(j)))
+                .fold(None, |m: Option<f64>, s| Some(m.map_or(s, |m| m.max(s))))
+                .unwrap_or(0.0);
+            let s = lambda * sim(row(i), q) - (1.0 - lambda) * red;
+            if best.is_none_or(|(bi, bs)| s > bs || (s == bs && i < bi)) {
+                best = Some((i, s));
+            }
+        }
+        let (i, s) = best.unwrap();
+        chosen.push(i);
+        out.push((i, s));
+    }
+    out
+}
+
+/// Same picks, or a difference explained by a near-tie (score gap below `tol`).
+fn assert_matches(got: &[i64], got_scores: &[f32], want: &[(usize, f64)], tol: f64, ctx: &str) {
+    assert_eq!(got.len(), want.len(), "{ctx}: length");
+    for (t, ((&g, &gs), &(w, ws))) in got.iter().zip(got_scores).zip(want).enumerate() {
+        if g as usize != w {
+            assert!(
+                (gs as f64 - ws).abs() < tol,
+                "{ctx}: step {t} picked {g} ({gs}) but reference picked {w} ({ws})"
+            );
+            return; // after a near-tie the sequences may legitimately diverge
+        }
+        assert!(
+            (gs as f64 - ws).abs() < 1e-4,
+            "{ctx}: step {t} score {gs} vs {ws}"
+        );
+    }
+}
+
+#[test]
+fn mmr_and_index_match_reference() {
+    for (seed, (n, dim, clusters, spread)) in [
+        (200, 16, 5, 0.1),
+        (300, 8, 3, 0.02),
+        (150, 32, 150, 0.5),
+        (64, 4, 2, 0.0),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let e = clustered(n, dim, clusters, spread, 11 + seed as u64);
+        let q: Vec<f32> = clustered(1, dim, 1, 0.3, 99 + seed as u64);
+        let all: Vec<usize> = (0..n).collect();
+        let subset: Vec<usize> = (0..n).filter(|i| i % 3 != 1).rev().collect();
+        let subset_i64: Vec<i64> = subset.iter().map(|&i| i as i64).collect();
+        let f32_idx = MemoryIndex::new(&e, n, dim, Metric::Cosine, DType::F32).unwrap();
+        let dot_idx = MemoryIndex::new(&e, n, dim, Metric::Dot, DType::F32).unwrap();
+        for lambda in [0.0f32, 0.3, 0.5, 1.0] {
+            for k in [1usize, 5, n, n + 3] {
+                let ctx = format!("case {seed} lambda {lambda} k {k}");
+                let want = reference(&e, dim, &q, k, lambda as f64, &all, true);
+                let got = mmr(&e, n, dim, &q, k, lambda, None, Metric::Cosine).unwrap();
+                assert_matches(&got.indices, &got.scores, &want, 1e-5, &ctx);
+                let got = f32_idx.mmr(&q, k, lambda, None).unwrap();
+                assert_matches(
+                    &got.indices,
+                    &got.scores,
+                    &want,
+                    1e-5,
+                    &format!("{ctx} index"),
+                );
+
+                let want = reference(&e, dim, &q, k, lambda as f64, &all, false);
+                let got = mmr(&e, n, dim, &q, k, lambda, None, Metric::Dot).unwrap();
+                assert_matches(
+                    &got.indices,
+                    &got.scores,
+                    &want,
+                    1e-4,
+                    &format!("{ctx} dot"),
+                );
+                let got = dot_idx.mmr(&q, k, lambda, None).unwrap();
+                assert_matches(
+                    &got.indices,
+                    &got.scores,
+                    &want,
+                    1e-4,
+                    &format!("{ctx} dot idx"),
+                );
+
+                let want = reference(&e, dim, &q, k, lambda as f64, &subset, true);
+                let got =
+                    mmr(&e, n, dim, &q, k, lambda, Some(&subset_i64), Metric::Cosine).unwrap();
+                assert_matches(
+                    &got.indices,
+                    &got.scores,
+                    &want,
+                    1e-5,
+                    &format!("{ctx} subset"),
+                );
+                let got = f32_idx.mmr(&q, k, lambda, Some(&subset_i64)).unwrap();
+                assert_matches(
+                    &got.indices,
+                    &got.scores,
+                    &want,
+                    1e-5,
+                    &format!("{ctx} sub idx"),
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn f16_index_is_exact_for_its_stored_rows() {
+    let (n, dim) = (500, 24);
+    let e = clustered(n, dim, 7, 0.2, 5);
+    let q = clustered(1, dim, 1, 0.2, 6);
+    let idx = MemoryIndex::new(&e, n, dim, Metric::Cosine, DType::F16).unwrap();
+    // The reference runs on what the index stores: the normalised rows rounded to f16.
+    let stored: Vec<f32> = (0..n).flat_map(|g| idx.row(g)).collect();
+    let all: Vec<usize> = (0..n).collect();
+    for lambda in [0.1f32, 0.5, 0.9] {
+        let got = idx.mmr(&q, 10, lambda, None).unwrap();
+        // The f16 rows are not exactly unit length: the reference uses raw dots on them.
+        let qn: Vec<f32> = {
+            let s = q.iter().map(|x| x * x).sum::<f32>().sqrt();
+            q.iter().map(|x| x / s).collect()
+        };
+        let want = reference(&stored, dim, &qn, 10, lambda as f64, &all, false);
+        assert_matches(
+            &got.indices,
+            &got.scores,
+            &want,
+            1e-5,
+            &format!("f16 {lambda}"),
+        );
+    }
+}
+
+#[test]
+fn lambda_one_is_stable_top_k() {
+    // Many exact duplicates: ties must go to the lowest index.
+    let base = clustered(10, 8, 10, 0.0, 3);
+    let e: Vec<f32> = (0..10).flat_map(|_| base.clone()).collect();
+    let n = 100;
+    let q = base[16..24].to_vec(); // row 2's vector
+    let got = mmr(&e, n, 8, &q, 5, 1.0, None, Metric::Cosine).unwrap();
+    assert_eq!(got.indices, vec![2, 12, 22, 32, 42]);
+    let idx = MemoryIndex::new(&e, n, 8, Metric::Cosine, DType::F32).unwrap();
+    assert_eq!(
+        idx.search(&q, 5, None).unwrap().indices,
+        vec![2, 12, 22, 32, 42]
+    );
+}
+
+#[test]
+fn lazy_evaluation_touches_few_rows() {
+    let (n, dim) = (20_000, 64);
+    let e = clustered(n, dim, 50, 0.3, 21);
+    let q = clustered(1, dim, 1, 0.3, 22);
+    let (_, stats) = mmr_with_stats(&e, n, dim, &q, 10, 0.5, None, Metric::Cosine).unwrap();
+    // Exactly one full refresh (the pass after the first pick), then lazy steps.
+    assert_eq!(stats.full_passes, 1, "{stats:?}");
+    assert!(stats.lazy_evals < n / 4, "{stats:?}");
+    let idx = MemoryIndex::new(&e, n, dim, Metric::Cosine, DType::F32).unwrap();
+    let (_, stats) = idx.mmr_with_stats(&q, 10, 0.5, None).unwrap();
+    assert_eq!(stats.full_passes, 0, "{stats:?}");
+    assert!(stats.lazy_evals < n / 4, "{stats:?}");
+}
+
+#[test]
+fn batch_equals_single_queries() {
+    let (n, dim) = (2000, 32);
+    let e = clustered(n, dim, 9, 0.3, 31);
+    let qs = clustered(6, dim, 3, 0.3, 32);
+    let idx = MemoryIndex::new(&e, n, dim, Metric::Cosine, DType::F32).unwrap();
+    let batch = idx.mmr_batch(&qs, 6, 7, 0.4).unwrap();
+    for (i, sel) in batch.iter().enumerate() {
+        let single = idx.mmr(&qs[i * dim..(i + 1) * dim], 7, 0.4, None).unwrap();
+        assert_eq!(sel, &single);
+    }
+}
+
+fn arg_of(r: Result<impl std::fmt::Debug, CoreError>) -> &'static str {
+    r.expect_err("must be refused").arg()
+}
+
+#[test]
+fn bad_input_names_the_argument() {
+    let e = clustered(10, 4, 2, 0.1, 1);
+    let q = vec![1.0f32, 0.0, 0.0, 0.0];
+    let c = Metric::Cosine;
+    assert_eq!(arg_of(mmr(&e, 10, 4, &q, 0, 0.5, None, c)), "k");
+    assert_eq!(arg_of(mmr(&e, 10, 4, &q, 3, 1.5, None, c)), "lambda_");
+    assert_eq!(arg_of(mmr(&e, 10, 4, &q, 3, f32::NAN, None, c)), "lambda_");
+    assert_eq!(arg_of(mmr(&e, 10, 4, &q[..3], 3, 0.5, None, c)), "query");
+    assert_eq!(arg_of(mmr(&e, 10, 4, &[0.0; 4], 3, 0.5, None, c)), "query");
+    assert_eq!(
+        arg_of(mmr(&e, 10, 4, &[f32::NAN; 4], 3, 0.5, None, c)),
+        "query"
+    );
+    assert_eq!(arg_of(mmr(&[], 0, 4, &q, 3, 0.5, None, c)), "embeddings");
+    assert_eq!(
+        arg_of(mmr(&e, 10, 4, &q, 3, 0.5, Some(&[1, 10]), c)),
+        "candidates"
+    );
+    assert_eq!(
+        arg_of(mmr(&e, 10, 4, &q, 3, 0.5, Some(&[-1]), c)),
+        "candidates"
+    );
+    assert_eq!(
+        arg_of(mmr(&e, 10, 4, &q, 3, 0.5, Some(&[2, 2]), c)),
+        "candidates"
+    );
+    let mut bad = e.clone();
+    bad[9] = f32::INFINITY;
+    assert_eq!(arg_of(mmr(&bad, 10, 4, &q, 3, 0.5, None, c)), "embeddings");
+    assert_eq!(
+        arg_of(MemoryIndex::new(&bad, 10, 4, c, DType::F32)),
+        "embeddings"
+    );
+    let mut zero = e.clone();
+    zero[4..8].fill(0.0);
+    assert_eq!(arg_of(mmr(&zero, 10, 4, &q, 3, 0.5, None, c)), "embeddings");
+    assert!(mmr(&zero, 10, 4, &q, 3, 0.5, None, Metric::Dot).is_ok());
+    let big = vec![1e6f32; 40];
+    assert_eq!(
+        arg_of(MemoryIndex::new(&big, 10, 4, Metric::Dot, DType::F16)),
+        "embeddings"
+    );
+    assert_eq!(arg_of(Metric::parse("l2")), "metric");
+    assert_eq!(arg_of(DType::parse("int8")), "dtype");
+    // An empty candidate list selects nothing.
+    assert!(mmr(&e, 10, 4, &q, 3, 0.5, Some(&[]), c)
+        .unwrap()
+        .indices
+        .is_empty());
+}
