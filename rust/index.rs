@@ -227,7 +227,8 @@ impl MemoryIndex {
         let prep = |g: usize, out: &mut [f32]| -> Result<()> {
             let row = &embeddings[g * dim..(g + 1) * dim];
             let sq: f64 = row.iter().map(|&x| x as f64 * x as f64).sum();
-            if !sq.is_finite() || row.iter().any(|x| !x.is_finite()) {
+            // Same rule as `mmr`: a row whose squared norm overflows float32 is refused.
+            if !(sq as f32).is_finite() || row.iter().any(|x| !x.is_finite()) {
                 return Err(bad_row(row, g));
             }
             match metric {

@@ -32,7 +32,7 @@ struct F32Array<'py> {
 impl F32Array<'_> {
     fn as_slice(&self) -> &[f32] {
         match &self.data {
-            // Contiguity was checked on construction.
+            // C-contiguity was checked on construction.
             F32Data::View1(a) => a.as_slice().expect("contiguous"),
             F32Data::View2(a) => a.as_slice().expect("contiguous"),
             F32Data::Owned(v) => v,
@@ -72,14 +72,15 @@ fn f32_array<'py>(obj: &Bound<'py, PyAny>, name: &str, ndim: usize) -> PyResult<
     let data = if dtype.is_equiv_to(&numpy::dtype::<f32>(py)) {
         if ndim == 1 {
             let ro: PyReadonlyArray1<f32> = arr.extract()?;
-            if ro.as_slice().is_ok() {
+            if arr.is_c_contiguous() {
                 F32Data::View1(ro)
             } else {
                 F32Data::Owned(ro.as_array().iter().copied().collect())
             }
         } else {
             let ro: PyReadonlyArray2<f32> = arr.extract()?;
-            if ro.as_slice().is_ok() {
+            // `as_slice` also accepts Fortran order; the core needs row-major.
+            if arr.is_c_contiguous() {
                 F32Data::View2(ro)
             } else {
                 // Non-contiguous (a slice, a transpose): one row-major copy.

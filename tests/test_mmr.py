@@ -1,0 +1,193 @@
+"""select2plan.mmr and MemoryIndex against the float64 textbook MMR (conftest.reference_mmr)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import assert_same_mmr, clustered, reference_mmr
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import select2plan
+
+LAMBDAS = [0.0, 0.3, 0.5, 1.0]
+
+
+@st.composite
+def memories(draw):
+    """Random, clustered, duplicated and sign-mixed memories, with a query and a subset."""
+    seed = draw(st.integers(0, 2**32 - 1))
+    rng = np.random.default_rng(seed)
+    n = draw(st.integers(1, 40))
+    d = draw(st.integers(1, 12))
+    kind = draw(st.sampled_from(["random", "clustered", "duplicates", "negative"]))
+    if kind == "random":
+        e = rng.standard_normal((n, d)).astype(np.float32)
+    elif kind == "clustered":
+        e = clustered(rng, n, d, clusters=max(1, n // 8), spread=0.05)
+    elif kind == "duplicates":
+        base = rng.standard_normal((max(1, n // 4), d)).astype(np.float32)
+        e = base[rng.integers(0, len(base), n)]
+    else:  # rows and their negatives: similarities near -1
+        half = rng.standard_normal(((n + 1) // 2, d)).astype(np.float32)
+        e = np.concatenate([half, -half])[:n]
+    # Cosine needs non-zero rows.
+    zero = np.linalg.norm(e, axis=1) == 0
+    e[zero, 0] = 1.0
+    q = rng.standard_normal(d).astype(np.float32)
+    if not np.any(q):
+        q[0] = 1.0
+    subset = rng.permutation(n)[: draw(st.integers(0, n))]
+    return e, q, subset
+
+
+@settings(max_examples=150, deadline=None)
+@given(memories(), st.sampled_from(LAMBDAS), st.sampled_from(["1", "5", "N", "N+3"]))
+def test_mmr_matches_reference(mem, lambda_, k_name):
+    e, q, subset = mem
+    n = len(e)
+    k = {"1": 1, "5": 5, "N": n, "N+3": n + 3}[k_name]
+    want = reference_mmr(e, q, k, lambda_)
+    assert_same_mmr(select2plan.mmr(e, q, k, lambda_), want)
+    assert_same_mmr(select2plan.MemoryIndex(e).mmr(q, k, lambda_), want)
+    # Candidate subsets (metadata filters pass them).
+    want = reference_mmr(e, q, k, lambda_, candidates=subset)
+    assert_same_mmr(select2plan.mmr(e, q, k, lambda_, candidates=subset), want)
+    assert_same_mmr(select2plan.MemoryIndex(e).mmr(q, k, lambda_, candidates=subset), want)
+
+
+@settings(max_examples=60, deadline=None)
+@given(memories(), st.sampled_from(LAMBDAS))
+def test_dot_metric_matches_reference(mem, lambda_):
+    e, q, _ = mem
+    want = reference_mmr(e, q, 5, lambda_, metric="dot")
+    tol = 1e-5 * max(1.0, float(np.abs(want[1]).max()))
+    got = select2plan.mmr(e, q, 5, lambda_, metric="dot")
+    assert_same_mmr(got, want, tol=tol, score_tol=10 * tol)
+    got = select2plan.MemoryIndex(e, metric="dot").mmr(q, 5, lambda_)
+    assert_same_mmr(got, want, tol=tol, score_tol=10 * tol)
+
+
+@pytest.mark.parametrize("lambda_", [0.1, 0.5, 0.9])
+@pytest.mark.parametrize("k", [1, 10, 40])
+def test_larger_clustered_memory(rng, lambda_, k):
+    """Enough rows for the lazy evaluation, the sketches and the frontier tiers to matter."""
+    e = clustered(rng, 12_000, 48, clusters=30, spread=0.4)
+    q = e[7] + 0.1 * rng.standard_normal(48).astype(np.float32)
+    want = reference_incremental(e, q, k, lambda_)
+    for got in (select2plan.mmr(e, q, k, lambda_),
+                select2plan.MemoryIndex(e).mmr(q, k, lambda_)):
+        assert_same_mmr(got, want)
+
+
+def reference_incremental(e, q, k, lambda_):
+    """float64 vectorised reference for bigger memories (same output as reference_mmr)."""
+    e = e.astype(np.float64)
+    e /= np.linalg.norm(e, axis=1, keepdims=True)
+    q = q.astype(np.float64) / np.linalg.norm(q)
+    rel = e @ q
+    maxsim = np.full(len(e), -np.inf)
+    picked = np.zeros(len(e), dtype=bool)
+    picks, scores, table = [], [], []
+    for t in range(min(k, len(e))):
+        s = lambda_ * rel if t == 0 else lambda_ * rel - (1 - lambda_) * maxsim
+        s = np.where(picked, np.nan, s)
+        j = int(np.nanargmax(s))
+        picks.append(j)
+        scores.append(s[j])
+        table.append(s)
+        picked[j] = True
+        maxsim = np.maximum(maxsim, e @ e[j])
+    return np.array(picks), np.array(scores), table
+
+
+def test_float16_index_is_exact_for_its_stored_rows(rng):
+    """float16 storage changes the rows, not the algorithm: exact on the rounded rows."""
+    e = clustered(rng, 3000, 40, clusters=12, spread=0.3)
+    q = rng.standard_normal(40).astype(np.float32)
+    stored = (e.astype(np.float64) / np.linalg.norm(e.astype(np.float64), axis=1, keepdims=True))
+    stored = stored.astype(np.float32).astype(np.float16).astype(np.float32)
+    qn = (q.astype(np.float64) / np.linalg.norm(q.astype(np.float64))).astype(np.float32)
+    idx = select2plan.MemoryIndex(e, dtype="float16")
+    assert idx.dtype == "float16" and idx.nbytes < select2plan.MemoryIndex(e).nbytes
+    for lambda_ in (0.2, 0.5, 1.0):
+        want = reference_mmr(stored, qn, 10, lambda_, metric="dot")
+        assert_same_mmr(idx.mmr(q, 10, lambda_), want)
+
+
+def test_lambda_one_is_stable_top_k(rng):
+    base = rng.standard_normal((7, 16)).astype(np.float32)
+    e = np.tile(base, (6, 1))  # every row appears 6 times: exact ties
+    q = base[3] + 0.01 * rng.standard_normal(16).astype(np.float32)
+    rel = (e / np.linalg.norm(e, axis=1, keepdims=True)) @ (q / np.linalg.norm(q))
+    want = np.argsort(-rel.astype(np.float32), kind="stable")[:10]
+    got, scores = select2plan.mmr(e, q, 10, 1.0)
+    assert list(got[:6]) == [3, 10, 17, 24, 31, 38]  # the duplicates, lowest index first
+    assert np.array_equal(got, want)
+    assert np.array_equal(select2plan.MemoryIndex(e).search(q, 10)[0], want)
+    assert np.all(np.diff(scores) <= 0)
+
+
+def test_batch_equals_single_queries(rng):
+    e = clustered(rng, 5000, 32, clusters=10, spread=0.3)
+    qs = rng.standard_normal((9, 32)).astype(np.float32)
+    idx = select2plan.MemoryIndex(e)
+    b_idx, b_sc = idx.mmr_batch(qs, 7, 0.4)
+    assert b_idx.shape == (9, 7) and b_sc.shape == (9, 7)
+    for i, q in enumerate(qs):
+        s_idx, s_sc = idx.mmr(q, 7, 0.4)
+        assert np.array_equal(b_idx[i], s_idx) and np.array_equal(b_sc[i], s_sc)
+
+
+def test_input_forms_give_the_same_answer(rng):
+    e64 = rng.standard_normal((300, 24))
+    e32 = e64.astype(np.float32)
+    q = e32[5] + 0.1
+    want = select2plan.mmr(e32, q, 6)
+    same = [
+        select2plan.mmr(e64, q, 6),  # float64 is converted to float32
+        select2plan.mmr(e32.tolist(), q.tolist(), 6),  # lists
+        select2plan.mmr(np.asfortranarray(e32), q, 6),  # non-contiguous
+    ]
+    for got in same:
+        assert np.array_equal(got[0], want[0])
+        np.testing.assert_allclose(got[1], want[1], rtol=0, atol=1e-6)
+    wide = np.zeros((300, 48), dtype=np.float32)
+    wide[:, ::2] = e32
+    assert np.array_equal(select2plan.mmr(wide[:, ::2], q, 6)[0], want[0])  # strided view
+
+
+def test_candidates_forms(rng):
+    e = rng.standard_normal((50, 8)).astype(np.float32)
+    q = e[0]
+    mask = np.zeros(50, dtype=bool)
+    mask[10:30] = True
+    a = select2plan.mmr(e, q, 5, candidates=mask)
+    b = select2plan.mmr(e, q, 5, candidates=np.arange(10, 30, dtype=np.int32))
+    c = select2plan.mmr(e, q, 5, candidates=list(range(29, 9, -1)))
+    assert np.array_equal(a[0], b[0]) and np.array_equal(a[0], c[0])
+    assert set(a[0].tolist()) <= set(range(10, 30))
+    empty = select2plan.mmr(e, q, 5, candidates=[])
+    assert len(empty[0]) == 0 and empty[0].dtype == np.int64
+
+
+def test_concurrent_calls_agree(rng):
+    """Calls from many threads (the GIL is released) share the buffer pool safely."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    e = clustered(rng, 20_000, 32, clusters=20, spread=0.3)
+    qs = rng.standard_normal((16, 32)).astype(np.float32)
+    idx = select2plan.MemoryIndex(e)
+    want = [select2plan.mmr(e, q, 8)[0] for q in qs]
+    with ThreadPoolExecutor(4) as pool:
+        got = list(pool.map(lambda q: select2plan.mmr(e, q, 8)[0], qs))
+        got_idx = list(pool.map(lambda q: idx.mmr(q, 8)[0], qs))
+    for w, g, h in zip(want, got, got_idx, strict=True):
+        assert np.array_equal(w, g) and np.array_equal(w, h)
+
+
+def test_index_properties(rng):
+    e = rng.standard_normal((100, 12)).astype(np.float32)
+    idx = select2plan.MemoryIndex(e, metric="dot", dtype="float16")
+    assert len(idx) == 100 and idx.dim == 12 and idx.metric == "dot" and idx.dtype == "float16"
+    assert "rows=100" in repr(idx)

@@ -1,0 +1,76 @@
+"""Packaging contracts: light import, no copy of the memory, the CLI demo."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+
+HEAVY = ["torch", "transformers", "ultralytics", "segment_anything", "google.genai", "google",
+         "qdrant_client", "ai2thor", "cv2"]
+
+
+def test_import_pulls_in_no_heavy_module():
+    """`python -X importtime` lists every module `import select2plan` loads."""
+    r = subprocess.run([sys.executable, "-X", "importtime", "-c", "import select2plan"],
+                       capture_output=True, text=True, check=True)
+    loaded = set()
+    for line in r.stderr.splitlines():
+        if line.startswith("import time:") and "|" in line:
+            name = line.rsplit("|", 1)[1].strip()
+            loaded.add(name.split(".")[0])
+            loaded.add(name)
+    assert "select2plan" in loaded and "select2plan._core" in loaded, r.stderr[-2000:]
+    for mod in HEAVY:
+        assert mod not in loaded, f"`import select2plan` imported {mod}"
+
+
+def test_public_api():
+    import select2plan
+
+    assert select2plan.__all__ == ["MemoryIndex", "__version__", "mmr"]
+    assert select2plan.__version__.count(".") == 2
+
+
+def test_mmr_reads_the_memory_in_place():
+    """Peak memory of an `mmr` call on a 256 MiB float32 memory stays under 5% of it (no copy)."""
+    code = textwrap.dedent("""
+        import resource, numpy as np, select2plan, json
+        e = np.random.default_rng(0).standard_normal((87_381, 768), dtype=np.float32)
+        q = e[1].copy()
+        select2plan.mmr(e[:10], q, 2)  # load everything lazily loaded before measuring
+        before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        picks, _ = select2plan.mmr(e, q, 10)
+        after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        print(json.dumps({"delta_kib": after - before, "array_kib": e.nbytes // 1024,
+                          "k": len(picks)}))
+    """)
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    m = json.loads(r.stdout)
+    assert m["k"] == 10
+    assert m["delta_kib"] < 0.05 * m["array_kib"], m
+
+
+def test_demo_runs_and_writes_its_outputs(tmp_path):
+    out = tmp_path / "demo"
+    r = subprocess.run([sys.executable, "-m", "select2plan.cli", "demo", "--out", str(out),
+                        "--frames", "6000", "--dim", "64"], capture_output=True, text=True,
+                       check=True)
+    first = r.stdout.splitlines()[0]
+    assert "no VLM" in first, first
+    result = json.loads((out / "retrieval.json").read_text())
+    assert len(result["mmr"]) == 10 and len(result["topk"]) == 10
+    # The point of MMR: more distinct episodes than plain top-k.
+    assert result["distinct_episodes"]["mmr"] > result["distinct_episodes"]["topk"]
+    svg = (out / "retrieval.svg").read_text()
+    assert svg.startswith("<svg") and svg.count("<rect") >= 11  # background + 10 MMR picks
+    assert (out / "index.html").exists()
+
+
+def test_cli_reports_bad_arguments(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "select2plan.cli", "demo", "--out",
+                        str(tmp_path), "--frames", "500", "--dim", "16", "--lambda", "2"],
+                       capture_output=True, text=True)
+    assert r.returncode == 2
+    assert "lambda_" in r.stderr
