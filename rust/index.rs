@@ -468,11 +468,12 @@ impl MemoryIndex {
             + fp_slack(self.dim) * x.norm as f64 * y.norm as f64
     }
 
-    /// Int8-sketch estimate of `x_g . y`.
+    /// Int8-sketch estimate of `x_g . y` (`vnni` from [`kernels::has_vnni`]).
     #[inline]
-    fn approx(&self, g: usize, y: &QuerySketch) -> f64 {
+    fn approx(&self, vnni: bool, g: usize, y: &QuerySketch) -> f64 {
         let x = &self.sketch[g];
-        let dot = kernels::dot_codes(self.codes_of(g), &y.codes, &y.ucodes, x.csum as i64);
+        let dot =
+            kernels::dot_codes_with(vnni, self.codes_of(g), &y.codes, &y.ucodes, x.csum as i64);
         x.scale as f64 * y.s.scale as f64 * dot as f64
     }
 
@@ -492,6 +493,7 @@ impl MemoryIndex {
         let mut eng = Engine::new(&rows, self.dim, cand, q, lambda, k, m, false);
 
         // Pass A over the int8 sketch: an interval for every relevance.
+        let vnni = kernels::has_vnni();
         let lower_best = if lambda > 0.0 {
             eng.sc
                 .slots
@@ -501,7 +503,7 @@ impl MemoryIndex {
                     let mut best = f32::NEG_INFINITY;
                     for (o, slot) in chunk.iter_mut().enumerate() {
                         let g = gidx(cand, c * CHUNK + o);
-                        let est = self.approx(g, &qs);
+                        let est = self.approx(vnni, g, &qs);
                         let b = self.bound(g, &qs.s);
                         *slot = Slot::bound(up(est + b));
                         best = best.max(score(lambda, down(est - b), 0.0, 0));

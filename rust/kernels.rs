@@ -93,12 +93,31 @@ pub fn dot_i8(a: &[i8], b: &[i8]) -> i64 {
     total
 }
 
+/// Whether [`dot_codes`] runs on AVX-512 VNNI (checked once by callers of hot loops).
+#[inline]
+pub fn has_vnni() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        x86::has_vnni512()
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
 /// `sum(q[i] * row[i])` for int8 codes, where `qu[i] = q[i] + 128` and `row_sum = sum(row)`.
 /// On CPUs with AVX-512 VNNI this is one `vpdpbusd` per 64 codes (unsigned x signed).
 #[inline]
 pub fn dot_codes(row: &[i8], q: &[i8], qu: &[u8], row_sum: i64) -> i64 {
+    dot_codes_with(has_vnni(), row, q, qu, row_sum)
+}
+
+/// [`dot_codes`] with the CPU check done by the caller (`vnni` must come from [`has_vnni`]).
+#[inline]
+pub fn dot_codes_with(vnni: bool, row: &[i8], q: &[i8], qu: &[u8], row_sum: i64) -> i64 {
     #[cfg(target_arch = "x86_64")]
-    if x86::has_vnni512() {
+    if vnni {
         const BLOCK: usize = 1 << 16;
         let n = row.len().min(qu.len());
         let mut total = 0i64;
@@ -111,7 +130,7 @@ pub fn dot_codes(row: &[i8], q: &[i8], qu: &[u8], row_sum: i64) -> i64 {
         }
         return total - 128 * row_sum;
     }
-    let _ = (qu, row_sum);
+    let _ = (vnni, qu, row_sum);
     dot_i8(row, q)
 }
 

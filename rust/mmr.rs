@@ -300,16 +300,16 @@ impl Scratch {
         }
     }
 
-    /// Sets the buffers to `m` slots (`with_inv`: also `m` inverse norms) without reallocating.
+    /// Sets the buffers to `m` slots (`with_inv`: also `m` inverse norms), reusing the
+    /// allocations and filling them in parallel.
     pub fn reset(&mut self, m: usize, with_inv: bool) {
-        self.slots.clear();
-        self.slots.resize(m, Slot::exact(0.0));
-        self.inv_norm.clear();
-        if with_inv {
-            self.inv_norm.resize(m, 1.0);
+        fn fill<T: Copy + Send + Sync>(v: &mut Vec<T>, m: usize, value: T) {
+            v.clear();
+            v.par_extend(rayon::iter::repeat_n(value, m));
         }
-        self.keys.clear();
-        self.keys.resize(m, f32::NEG_INFINITY);
+        fill(&mut self.slots, m, Slot::exact(0.0));
+        fill(&mut self.inv_norm, if with_inv { m } else { 0 }, 1.0);
+        fill(&mut self.keys, m, f32::NEG_INFINITY);
     }
 }
 
@@ -497,13 +497,30 @@ impl<'a, R: Rows> Engine<'a, R> {
 
     /// One streaming pass that brings every unselected slot up to date (keys = exact scores).
     pub fn full_refresh(&mut self) {
-        self.refresh_where(|_, _, _| true);
-        self.stats.lazy_evals -= self.m_unselected();
+        let (rows, q, lambda, cand) = (self.rows, self.q, self.lambda, self.cand);
+        let sel_vecs = &self.sel_vecs;
+        let inv_norm = &self.sc.inv_norm;
+        self.sc
+            .slots
+            .par_chunks_mut(CHUNK)
+            .zip(self.sc.keys.par_chunks_mut(CHUNK))
+            .enumerate()
+            .for_each(|(c, (chunk, keys))| {
+                let base = c * CHUNK;
+                for (o, (slot, key)) in chunk.iter_mut().zip(keys.iter_mut()).enumerate() {
+                    if slot.selected {
+                        continue;
+                    }
+                    let p = base + o;
+                    let inv = if inv_norm.is_empty() {
+                        1.0
+                    } else {
+                        inv_norm[p]
+                    };
+                    *key = refresh_slot(rows, gidx(cand, p), inv, q, lambda, sel_vecs, slot);
+                }
+            });
         self.stats.full_passes += 1;
-    }
-
-    fn m_unselected(&self) -> usize {
-        self.sc.slots.len() - self.out.indices.len()
     }
 
     /// Keys = each unselected slot's relevance value (exact or an upper bound).

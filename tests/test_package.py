@@ -34,15 +34,23 @@ def test_public_api():
 
 
 def test_mmr_reads_the_memory_in_place():
-    """Peak memory of an `mmr` call on a 256 MiB float32 memory stays under 5% of it (no copy)."""
+    """Peak memory of an `mmr` call on a 256 MiB float32 memory stays under 5% of it (no copy).
+
+    A copy of the memory would add 100%; the call's own buffers are ~24 bytes per row (~1%)."""
     code = textwrap.dedent("""
-        import resource, numpy as np, select2plan, json
+        import json, pathlib, numpy as np, select2plan
+
+        def peak_kib():
+            status = pathlib.Path("/proc/self/status").read_text().splitlines()
+            return int(next(x for x in status if x.startswith("VmHWM:")).split()[1])
+
         e = np.random.default_rng(0).standard_normal((87_381, 768), dtype=np.float32)
         q = e[1].copy()
         select2plan.mmr(e[:10], q, 2)  # load everything lazily loaded before measuring
-        before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        pathlib.Path("/proc/self/clear_refs").write_text("5")  # reset the high-water mark
+        before = peak_kib()
         picks, _ = select2plan.mmr(e, q, 10)
-        after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        after = peak_kib()
         print(json.dumps({"delta_kib": after - before, "array_kib": e.nbytes // 1024,
                           "k": len(picks)}))
     """)

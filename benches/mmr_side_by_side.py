@@ -1,0 +1,189 @@
+"""Exact MMR contenders side by side, in one process, on the same clustered unit vectors.
+
+Every time is also printed in "passes": time / time of one `embeddings @ query` (numpy matvec,
+the memory-bandwidth floor: reading the memory once). Contenders run interleaved, best of R.
+
+    python benches/mmr_side_by_side.py                      # the full grid (tens of minutes)
+    python benches/mmr_side_by_side.py --quick              # a small grid (a minute)
+    python benches/mmr_side_by_side.py --n 1000000 --d 768 --k 10 --lam 0.5
+
+Needs `pip install ".[bench]"` for LangChain (run up to N = 10k, as it is O(k * N * |C|)).
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import json
+import os
+import platform
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+
+import select2plan
+from select2plan._mmr_numpy import mmr_numpy
+
+try:
+    from langchain_core.vectorstores.utils import maximal_marginal_relevance as lc_mmr
+except ImportError:  # the bench extra is not installed
+    lc_mmr = None
+
+
+def clustered_unit_vectors(n: int, d: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """`n` unit rows around n/1000 (at least 16) random centres, within-cluster cosine ~0.7, and
+    a query near one of the rows (a new frame close to a stored one)."""
+    rng = np.random.default_rng(seed)
+    clusters = max(16, n // 1000)
+    centres = rng.standard_normal((clusters, d), dtype=np.float32)
+    e = np.empty((n, d), dtype=np.float32)
+    step = 65536
+    for s in range(0, n, step):
+        m = min(step, n - s)
+        block = centres[rng.integers(0, clusters, m)]
+        block += 0.65 * rng.standard_normal((m, d), dtype=np.float32)
+        block /= np.linalg.norm(block, axis=1, keepdims=True)
+        e[s:s + m] = block
+    q = e[n // 3] + (0.5 / np.sqrt(d)) * rng.standard_normal(d, dtype=np.float32)
+    return e, (q / np.linalg.norm(q)).astype(np.float32)
+
+
+def best_of(fns: dict, repeat: int) -> dict[str, float]:
+    """Runs the contenders round-robin `repeat` times; best time of each."""
+    best = {name: float("inf") for name in fns}
+    for _ in range(repeat):
+        for name, fn in fns.items():
+            t = time.perf_counter()
+            fn()
+            best[name] = min(best[name], time.perf_counter() - t)
+    return best
+
+
+def run_grid(ns, ds, ks, lams, repeat_small: int, repeat_large: int, out_rows: list,
+             skip_f32_index_above: int):
+    print(f"{'N':>8} {'d':>5} {'k':>3} {'lam':>4} | {'floor ms':>8} | passes: "
+          f"{'numpy':>7} {'langch':>7} {'s2p.mmr':>7} {'idx f32':>7} {'idx f16':>7} | "
+          f"speed-up vs numpy: {'mmr':>6} {'f32':>6} {'f16':>6} {'vs LC':>7}", flush=True)
+    for d in ds:
+        for n in ns:
+            e, q = clustered_unit_vectors(n, d)
+            idx32 = select2plan.MemoryIndex(e) if n <= skip_f32_index_above else None
+            idx16 = select2plan.MemoryIndex(e, dtype="float16")
+            e_list = list(e) if (lc_mmr is not None and n <= 10_000) else None
+            repeat = repeat_small if n <= 100_000 else repeat_large
+            for k in ks:
+                for lam in lams:
+                    fns = {
+                        "floor": lambda: e @ q,
+                        "numpy": lambda: mmr_numpy(e, q, k, lam, normalised=False),
+                        "s2p_mmr": lambda: select2plan.mmr(e, q, k, lam),
+                        "idx_f16": lambda: idx16.mmr(q, k, lam),
+                    }
+                    if idx32 is not None:
+                        fns["idx_f32"] = lambda: idx32.mmr(q, k, lam)
+                    if e_list is not None:
+                        fns["langchain"] = lambda: lc_mmr(q, e_list, lambda_mult=lam, k=k)
+                    t = best_of(fns, repeat)
+                    # Same answer check (exactness is tested in tests/; this guards the bench).
+                    ref = select2plan.mmr(e, q, k, lam)[0]
+                    agree_np = bool(np.array_equal(mmr_numpy(e, q, k, lam)[0], ref))
+                    agree_32 = idx32 is None or bool(np.array_equal(idx32.mmr(q, k, lam)[0], ref))
+                    row = {"n": n, "d": d, "k": k, "lambda": lam, "times_s": t,
+                           "passes": {c: t[c] / t["floor"] for c in t},
+                           "agree_numpy": agree_np, "agree_index_f32": agree_32}
+                    out_rows.append(row)
+                    p = row["passes"]
+
+                    def fmt(c):
+                        return f"{p[c]:7.2f}" if c in p else f"{'-':>7}"
+
+                    lc = (f"{t['langchain'] / t['s2p_mmr']:6.0f}x" if "langchain" in t
+                          else f"{'-':>7}")
+                    sp32 = f"{t['numpy'] / t['idx_f32']:6.1f}" if "idx_f32" in t else f"{'-':>6}"
+                    print(f"{n:>8} {d:>5} {k:>3} {lam:>4} | {t['floor'] * 1e3:8.2f} | passes: "
+                          f"{fmt('numpy')} {fmt('langchain')} {fmt('s2p_mmr')} {fmt('idx_f32')} "
+                          f"{fmt('idx_f16')} | speed-up vs numpy: "
+                          f"{t['numpy'] / t['s2p_mmr']:6.1f} {sp32} "
+                          f"{t['numpy'] / t['idx_f16']:6.1f} {lc}"
+                          + ("" if agree_np and agree_32 else "  (picks differ: near-tie)"),
+                          flush=True)
+            del e, q, idx32, idx16, e_list
+            gc.collect()
+
+
+def reset_peak_rss() -> None:
+    """Resets this process's RSS high-water mark (Linux: clear_refs 5)."""
+    Path("/proc/self/clear_refs").write_text("5")
+
+
+def peak_rss_kib() -> int:
+    """This process's RSS high-water mark (VmHWM), KiB."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1])
+    raise RuntimeError("no VmHWM in /proc/self/status")
+
+
+def peak_memory_check(n: int, d: int) -> dict:
+    """In a fresh process: the RSS high-water mark added by one `mmr` call on an n x d memory."""
+    code = textwrap.dedent(f"""
+        import json, sys
+        sys.path.insert(0, {str(Path(__file__).parent)!r})
+        from mmr_side_by_side import clustered_unit_vectors, peak_rss_kib, reset_peak_rss
+        import select2plan
+        e, q = clustered_unit_vectors({n}, {d})
+        select2plan.mmr(e[:100], q, 2)
+        reset_peak_rss()
+        before = peak_rss_kib()
+        select2plan.mmr(e, q, 10, 0.5)
+        after = peak_rss_kib()
+        print(json.dumps({{"array_mib": e.nbytes / 2**20, "peak_added_mib": (after - before) / 1024}}))
+    """)
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return json.loads(r.stdout)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="N up to 100k, d = 768, k = 10")
+    ap.add_argument("--n", type=int, nargs="*", help="memory sizes")
+    ap.add_argument("--d", type=int, nargs="*", help="dimensions")
+    ap.add_argument("--k", type=int, nargs="*", help="picks")
+    ap.add_argument("--lam", type=float, nargs="*", help="lambdas")
+    ap.add_argument("--repeat", type=int, default=5, help="repeats for N <= 100k")
+    ap.add_argument("--repeat-large", type=int, default=3, help="repeats for N > 100k")
+    ap.add_argument("--json", type=Path, help="write every measurement to this file")
+    ap.add_argument("--no-memory-check", action="store_true")
+    a = ap.parse_args()
+    if a.quick:
+        ns, ds, ks, lams = [1_000, 10_000, 100_000], [768], [10], [0.5]
+    else:
+        ns, ds, ks, lams = [1_000, 10_000, 100_000, 1_000_000], [768, 1024], [5, 10, 50], [
+            0.1, 0.5, 0.9]
+    ns, ds, ks, lams = a.n or ns, a.d or ds, a.k or ks, a.lam or lams
+    threads = os.environ.get("RAYON_NUM_THREADS", str(os.cpu_count()))
+    print(f"select2plan {select2plan.__version__}, numpy {np.__version__}, "
+          f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores "
+          f"(rayon threads {threads}), langchain-core "
+          f"{'yes' if lc_mmr is not None else 'not installed'}")
+    rows: list = []
+    run_grid(ns, ds, ks, lams, a.repeat, a.repeat_large, rows, skip_f32_index_above=1_000_000)
+    result = {"rows": rows}
+    if not a.no_memory_check:
+        n = max(ns)
+        result["peak_memory"] = peak_memory_check(n, 768)
+        pm = result["peak_memory"]
+        print(f"\npeak memory added by one mmr call, N = {n}, d = 768: "
+              f"{pm['peak_added_mib']:.1f} MiB = "
+              f"{100 * pm['peak_added_mib'] / pm['array_mib']:.2f}% of the {pm['array_mib']:.0f} "
+              "MiB memory")
+    if a.json:
+        a.json.write_text(json.dumps(result, indent=1))
+
+
+if __name__ == "__main__":
+    main()
