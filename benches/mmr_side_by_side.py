@@ -63,6 +63,21 @@ def best_of(fns: dict, repeat: int) -> dict[str, float]:
     return best
 
 
+def contenders(e, q, k, lam, idx32, idx16, e_list) -> dict:
+    """The functions to time for one (memory, k, lambda) point."""
+    fns = {
+        "floor": lambda: e @ q,
+        "numpy": lambda: mmr_numpy(e, q, k, lam, normalised=False),
+        "s2p_mmr": lambda: select2plan.mmr(e, q, k, lam),
+        "idx_f16": lambda: idx16.mmr(q, k, lam),
+    }
+    if idx32 is not None:
+        fns["idx_f32"] = lambda: idx32.mmr(q, k, lam)
+    if e_list is not None:
+        fns["langchain"] = lambda: lc_mmr(q, e_list, lambda_mult=lam, k=k)
+    return fns
+
+
 def run_grid(ns, ds, ks, lams, repeat_small: int, repeat_large: int, out_rows: list,
              skip_f32_index_above: int):
     print(f"{'N':>8} {'d':>5} {'k':>3} {'lam':>4} | {'floor ms':>8} | passes: "
@@ -77,16 +92,7 @@ def run_grid(ns, ds, ks, lams, repeat_small: int, repeat_large: int, out_rows: l
             repeat = repeat_small if n <= 100_000 else repeat_large
             for k in ks:
                 for lam in lams:
-                    fns = {
-                        "floor": lambda: e @ q,
-                        "numpy": lambda: mmr_numpy(e, q, k, lam, normalised=False),
-                        "s2p_mmr": lambda: select2plan.mmr(e, q, k, lam),
-                        "idx_f16": lambda: idx16.mmr(q, k, lam),
-                    }
-                    if idx32 is not None:
-                        fns["idx_f32"] = lambda: idx32.mmr(q, k, lam)
-                    if e_list is not None:
-                        fns["langchain"] = lambda: lc_mmr(q, e_list, lambda_mult=lam, k=k)
+                    fns = contenders(e, q, k, lam, idx32, idx16, e_list)
                     t = best_of(fns, repeat)
                     # Same answer check (exactness is tested in tests/; this guards the bench).
                     ref = select2plan.mmr(e, q, k, lam)[0]
@@ -98,7 +104,7 @@ def run_grid(ns, ds, ks, lams, repeat_small: int, repeat_large: int, out_rows: l
                     out_rows.append(row)
                     p = row["passes"]
 
-                    def fmt(c):
+                    def fmt(c, p=p):
                         return f"{p[c]:7.2f}" if c in p else f"{'-':>7}"
 
                     lc = (f"{t['langchain'] / t['s2p_mmr']:6.0f}x" if "langchain" in t
@@ -111,7 +117,7 @@ def run_grid(ns, ds, ks, lams, repeat_small: int, repeat_large: int, out_rows: l
                           f"{t['numpy'] / t['idx_f16']:6.1f} {lc}"
                           + ("" if agree_np and agree_32 else "  (picks differ: near-tie)"),
                           flush=True)
-            del e, q, idx32, idx16, e_list
+            e = q = idx32 = idx16 = e_list = None
             gc.collect()
 
 
@@ -141,7 +147,8 @@ def peak_memory_check(n: int, d: int) -> dict:
         before = peak_rss_kib()
         select2plan.mmr(e, q, 10, 0.5)
         after = peak_rss_kib()
-        print(json.dumps({{"array_mib": e.nbytes / 2**20, "peak_added_mib": (after - before) / 1024}}))
+        print(json.dumps({{"array_mib": e.nbytes / 2**20,
+                          "peak_added_mib": (after - before) / 1024}}))
     """)
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     return json.loads(r.stdout)

@@ -32,6 +32,9 @@ use std::sync::Mutex;
 /// Rows per rayon task in the streaming passes.
 pub(crate) const CHUNK: usize = 2048;
 
+/// Lazy re-evaluation batches at least this large run in parallel.
+const PAR_BATCH: usize = 32;
+
 /// How relevance and similarity are measured.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Metric {
@@ -629,7 +632,7 @@ impl<'a, R: Rows> Engine<'a, R> {
             }
             self.refresh_batch(&mut batch);
             front.heap.extend(batch.iter().copied());
-            want = (want * 2).min(256);
+            want = (want * 2).min(512);
         }
     }
 
@@ -638,12 +641,14 @@ impl<'a, R: Rows> Engine<'a, R> {
         self.stats.lazy_evals += batch.len();
         let (rows, q, lambda) = (self.rows, self.q, self.lambda);
         let sel_vecs = &self.sel_vecs;
-        if batch.len() == 1 {
-            let p = batch[0].pos as usize;
-            let inv = self.inv(p);
-            let slot = &mut self.sc.slots[p];
-            batch[0].score =
-                refresh_slot(rows, batch[0].gidx as usize, inv, q, lambda, sel_vecs, slot);
+        if batch.len() < PAR_BATCH {
+            // Too little work to pay for waking the other threads.
+            for e in batch.iter_mut() {
+                let p = e.pos as usize;
+                let inv = self.inv(p);
+                let slot = &mut self.sc.slots[p];
+                e.score = refresh_slot(rows, e.gidx as usize, inv, q, lambda, sel_vecs, slot);
+            }
             return;
         }
         let mut work: Vec<(Entry, Slot, f32)> = batch

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import assert_same_mmr, clustered, reference_mmr
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import select2plan
+from conftest import assert_same_mmr, clustered, reference_mmr
 
 LAMBDAS = [0.0, 0.3, 0.5, 1.0]
 

@@ -82,3 +82,10 @@ def test_cli_reports_bad_arguments(tmp_path):
                        capture_output=True, text=True)
     assert r.returncode == 2
     assert "lambda_" in r.stderr
+
+
+def test_type_stubs_match_the_native_module():
+    """`_core.pyi` describes the compiled module exactly (mypy's stubtest)."""
+    r = subprocess.run([sys.executable, "-m", "mypy.stubtest", "select2plan._core"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr

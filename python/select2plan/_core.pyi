@@ -1,9 +1,11 @@
 """Type stubs of the native core (rust/py/)."""
 
-from typing import Literal
+from typing import Literal, final
 
 import numpy as np
 import numpy.typing as npt
+
+__all__ = ["MemoryIndex", "__version__", "mmr"]
 
 __version__: str
 
@@ -28,17 +30,18 @@ def mmr(
     to some rows: integer row indices or a boolean mask of length N. Releases the GIL.
     """
 
+@final
 class MemoryIndex:
     """A prepared copy of a memory (normalised under cosine, stored as float32 or float16, plus
     an int8 sketch) for repeated exact MMR and top-k queries."""
 
-    def __init__(
-        self,
+    def __new__(
+        cls,
         embeddings: npt.ArrayLike,
         *,
         metric: _Metric = "cosine",
         dtype: Literal["float32", "float16"] = "float32",
-    ) -> None: ...
+    ) -> MemoryIndex: ...
     def mmr(
         self,
         query: npt.ArrayLike,
