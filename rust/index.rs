@@ -11,8 +11,8 @@
 use crate::error::{CoreError, Result};
 use crate::kernels;
 use crate::mmr::{
-    bad_row, check_common, check_rows, gidx, prepare_query, score, Engine, Metric, Rows, Selection,
-    Slot, Stats, CHUNK,
+    bad_row, check_common, check_rows, chunk_rows, gidx, prepare_query, score, Engine, Metric,
+    Rows, Selection, Slot, Stats,
 };
 use half::f16;
 use rayon::prelude::*;
@@ -494,15 +494,16 @@ impl MemoryIndex {
 
         // Pass A over the int8 sketch: an interval for every relevance.
         let vnni = kernels::has_vnni();
+        let per_task = chunk_rows(m);
         let lower_best = if lambda > 0.0 {
             eng.sc
                 .slots
-                .par_chunks_mut(CHUNK)
+                .par_chunks_mut(per_task)
                 .enumerate()
                 .map(|(c, chunk)| {
                     let mut best = f32::NEG_INFINITY;
                     for (o, slot) in chunk.iter_mut().enumerate() {
-                        let g = gidx(cand, c * CHUNK + o);
+                        let g = gidx(cand, c * per_task + o);
                         let est = self.approx(vnni, g, &qs);
                         let b = self.bound(g, &qs.s);
                         *slot = Slot::bound(up(est + b));
@@ -564,11 +565,12 @@ impl MemoryIndex {
         let c_norm = self.sketch[g1].norm as f64;
         let q_norm = q.iter().map(|&x| x as f64 * x as f64).sum::<f64>().sqrt() * (1.0 + 1e-12);
         let slack = fp_slack(dim);
+        let chunk = chunk_rows(eng.sc.slots.len());
         let lower_best = eng
             .sc
             .keys
-            .par_chunks_mut(CHUNK)
-            .zip(eng.sc.slots.par_chunks(CHUNK))
+            .par_chunks_mut(chunk)
+            .zip(eng.sc.slots.par_chunks(chunk))
             .enumerate()
             .map(|(c, (ks, ss))| {
                 let mut best = f32::NEG_INFINITY;
@@ -576,7 +578,7 @@ impl MemoryIndex {
                     if s.selected {
                         continue;
                     }
-                    let g = gidx(cand, c * CHUNK + o);
+                    let g = gidx(cand, c * chunk + o);
                     let row = &h[g * dim..(g + 1) * dim];
                     let (xr, xh, xn) = (
                         hs[g].resid as f64,

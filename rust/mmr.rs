@@ -29,8 +29,11 @@ use std::cmp::Ordering;
 use std::collections::BinaryHeap;
 use std::sync::Mutex;
 
-/// Rows per rayon task in the streaming passes.
-pub(crate) const CHUNK: usize = 2048;
+/// Rows per rayon task in the streaming passes: enough tasks to balance the threads, each big
+/// enough to amortise its scheduling (at most 2048 rows).
+pub(crate) fn chunk_rows(m: usize) -> usize {
+    (m / (8 * rayon::current_num_threads().max(1))).clamp(64, 2048)
+}
 
 /// Lazy re-evaluation batches at least this large run in parallel.
 const PAR_BATCH: usize = 32;
@@ -462,17 +465,18 @@ impl<'a, R: Rows> Engine<'a, R> {
         let (rows, q, lambda, cand) = (self.rows, self.q, self.lambda, self.cand);
         let sel_vecs = &self.sel_vecs;
         let inv_norm = &self.sc.inv_norm;
+        let per_task = chunk_rows(self.sc.slots.len());
         let (best, count) = self
             .sc
             .slots
-            .par_chunks_mut(CHUNK)
-            .zip(self.sc.keys.par_chunks_mut(CHUNK))
+            .par_chunks_mut(per_task)
+            .zip(self.sc.keys.par_chunks_mut(per_task))
             .enumerate()
             .map(|(c, (chunk, keys))| {
                 let mut best: Option<Entry> = None;
                 let mut count = 0usize;
                 for (o, (slot, key)) in chunk.iter_mut().zip(keys.iter_mut()).enumerate() {
-                    let p = c * CHUNK + o;
+                    let p = c * per_task + o;
                     if slot.selected || !pred(p, slot, *key) {
                         continue;
                     }
@@ -503,13 +507,14 @@ impl<'a, R: Rows> Engine<'a, R> {
         let (rows, q, lambda, cand) = (self.rows, self.q, self.lambda, self.cand);
         let sel_vecs = &self.sel_vecs;
         let inv_norm = &self.sc.inv_norm;
+        let rows_per_task = chunk_rows(self.sc.slots.len());
         self.sc
             .slots
-            .par_chunks_mut(CHUNK)
-            .zip(self.sc.keys.par_chunks_mut(CHUNK))
+            .par_chunks_mut(rows_per_task)
+            .zip(self.sc.keys.par_chunks_mut(rows_per_task))
             .enumerate()
             .for_each(|(c, (chunk, keys))| {
-                let base = c * CHUNK;
+                let base = c * rows_per_task;
                 for (o, (slot, key)) in chunk.iter_mut().zip(keys.iter_mut()).enumerate() {
                     if slot.selected {
                         continue;
@@ -772,20 +777,21 @@ pub fn mmr_with_stats(
             Ok(best)
         };
     let best = |a: Result<Option<Entry>>, b: Result<Option<Entry>>| Ok(a?.max(b?));
+    let chunk = chunk_rows(m);
     let first = if cosine {
         let sc = &mut eng.sc;
         sc.slots
-            .par_chunks_mut(CHUNK)
-            .zip(sc.inv_norm.par_chunks_mut(CHUNK))
+            .par_chunks_mut(chunk)
+            .zip(sc.inv_norm.par_chunks_mut(chunk))
             .enumerate()
-            .map(|(c, (s, inv))| pass1(c * CHUNK, s, Some(inv)))
+            .map(|(c, (s, inv))| pass1(c * chunk, s, Some(inv)))
             .reduce(|| Ok(None), best)
     } else {
         eng.sc
             .slots
-            .par_chunks_mut(CHUNK)
+            .par_chunks_mut(chunk)
             .enumerate()
-            .map(|(c, s)| pass1(c * CHUNK, s, None))
+            .map(|(c, s)| pass1(c * chunk, s, None))
             .reduce(|| Ok(None), best)
     };
     let first = match first {
