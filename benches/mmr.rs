@@ -7,8 +7,9 @@ use _core::{mmr, DType, MemoryIndex, Metric};
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use std::hint::black_box;
 
-/// Clustered unit vectors: `n` rows around `clusters` random centres.
-fn clustered(n: usize, dim: usize, clusters: usize, seed: u64) -> Vec<f32> {
+/// Clustered unit vectors as in `benches/mmr_side_by_side.py`: `n` rows around `clusters` random
+/// centres (within-cluster cosine ~0.7), and a query near row n/3.
+fn clustered(n: usize, dim: usize, clusters: usize, seed: u64) -> (Vec<f32>, Vec<f32>) {
     let mut state = seed.wrapping_mul(0x9E3779B97F4A7C15) | 1;
     let mut next = move || {
         state ^= state << 13;
@@ -24,14 +25,19 @@ fn clustered(n: usize, dim: usize, clusters: usize, seed: u64) -> Vec<f32> {
     let centres: Vec<f32> = (0..clusters * dim).map(|_| next()).collect();
     let mut out = vec![0f32; n * dim];
     for (i, row) in out.chunks_mut(dim).enumerate() {
-        let c = &centres[(i % clusters) * dim..(i % clusters + 1) * dim];
+        let c = (i.wrapping_mul(2654435761)) % clusters;
+        let c = &centres[c * dim..(c + 1) * dim];
         for (x, cx) in row.iter_mut().zip(c) {
-            *x = cx + 0.5 * next();
+            *x = cx + 0.65 * next();
         }
         let norm = row.iter().map(|x| x * x).sum::<f32>().sqrt();
         row.iter_mut().for_each(|x| *x /= norm);
     }
-    out
+    // Noise of norm ~0.5 relative to the unit row (the draws have variance 1/3).
+    let scale = 0.5 * 3f32.sqrt() / (dim as f32).sqrt();
+    let base = n / 3 * dim;
+    let query: Vec<f32> = (0..dim).map(|j| out[base + j] + scale * next()).collect();
+    (out, query)
 }
 
 fn bench_mmr(c: &mut Criterion) {
@@ -40,8 +46,7 @@ fn bench_mmr(c: &mut Criterion) {
         .and_then(|v| v.parse().ok())
         .unwrap_or(200_000);
     let dim = 768;
-    let data = clustered(n, dim, 100, 7);
-    let query: Vec<f32> = data[5 * dim..6 * dim].iter().map(|x| x + 0.01).collect();
+    let (data, query) = clustered(n, dim, (n / 1000).max(16), 7);
     let bytes = (n * dim * 4) as u64;
 
     let mut g = c.benchmark_group(format!("mmr_n{n}_d{dim}"));

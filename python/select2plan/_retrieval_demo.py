@@ -91,9 +91,11 @@ def _svg(mem: SyntheticMemory, query, topk, picks, path: Path) -> None:
                    'stroke="#d62728" stroke-width="2.5"/>')
     qx, qy = px[-1]
     out.append(f'<text x="{qx:.1f}" y="{qy + 6:.1f}" text-anchor="middle" font-size="22">★</text>')
-    out.append(f'<text x="20" y="{h + 25}">★ query frame   ○ plain top-k ({len(topk)})   '
-               f'<tspan fill="#d62728">□ MMR picks ({len(picks)})</tspan>   dots: memory, '
-               'coloured by room (PCA of the embeddings)</text>')
+    out.append(f'<text x="20" y="{h + 22}">★ query frame   ○ plain top-k ({len(topk)}, '
+               'near-duplicates)   <tspan fill="#d62728">□ MMR picks '
+               f'({len(picks)})</tspan></text>')
+    out.append(f'<text x="20" y="{h + 44}" fill="#555">dots: memory frames coloured by room; '
+               'axes: the first two principal components of the embeddings</text>')
     out.append("</svg>")
     path.write_text("\n".join(out))
 
