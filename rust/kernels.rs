@@ -620,6 +620,52 @@ mod tests {
         }
     }
 
+    /// Every compiled code path, not only the one this CPU dispatches to.
+    #[test]
+    fn every_kernel_variant_agrees() {
+        for n in [0usize, 1, 7, 15, 16, 31, 32, 33, 100, 768, 1000] {
+            let a = data(n, 3 + n as u32);
+            let b = data(n, 77 + n as u32);
+            let exact: f64 = a.iter().zip(&b).map(|(x, y)| *x as f64 * *y as f64).sum();
+            let sq: f64 = a.iter().map(|x| *x as f64 * *x as f64).sum();
+            let h: Vec<f16> = a.iter().map(|&x| f16::from_f32(x)).collect();
+            let hexact: f64 = h.iter().zip(&b).map(|(x, y)| x.to_f64() * *y as f64).sum();
+            let ia: Vec<i8> = a.iter().map(|x| (x * 127.0).round() as i8).collect();
+            let ib: Vec<i8> = b.iter().map(|x| (x * 127.0).round() as i8).collect();
+            let iexact: i64 = ia.iter().zip(&ib).map(|(x, y)| *x as i64 * *y as i64).sum();
+            let close = |x: f32, want: f64| (x as f64 - want).abs() < 1e-4;
+            let (d, s) = portable::dot_and_sqnorm(&a, &b);
+            assert!(close(portable::dot(&a, &b), exact) && close(d, exact) && close(s, sq));
+            assert!(close(portable::dot_f16(&h, &b), hexact));
+            assert_eq!(portable::dot_i8(&ia, &ib) as i64, iexact);
+            #[cfg(target_arch = "x86_64")]
+            unsafe {
+                if x86::has_avx2_fma() {
+                    let (d, s) = x86::dot_and_sqnorm(&a, &b);
+                    assert!(close(x86::dot(&a, &b), exact) && close(d, exact) && close(s, sq));
+                    assert_eq!(x86::dot_i8(&ia, &ib) as i64, iexact);
+                }
+                if x86::has_f16c() {
+                    assert!(close(x86::dot_f16(&h, &b), hexact));
+                }
+                if x86::has_avx512() {
+                    let (d, s) = x86::dot_sqnorm_512(&a, &b);
+                    let (x, y) = x86::dot2_512(&a, &b, &a);
+                    assert!(close(x86::dot512(&a, &b), exact) && close(d, exact) && close(s, sq));
+                    assert!(close(x, exact) && close(y, sq));
+                    assert!(close(x86::dot_f16_512(&h, &b), hexact));
+                    let (x, y) = x86::dot2_f16_512(&h, &b, &b);
+                    assert!(close(x, hexact) && close(y, hexact));
+                }
+                if x86::has_vnni512() {
+                    let ub: Vec<u8> = ib.iter().map(|&x| (x as i16 + 128) as u8).collect();
+                    let sum_a: i64 = ia.iter().map(|&x| x as i64).sum();
+                    assert_eq!(x86::dot_u8i8(&ub, &ia) as i64 - 128 * sum_a, iexact);
+                }
+            }
+        }
+    }
+
     #[test]
     fn i8_extremes_do_not_saturate() {
         let a = vec![-127i8; 4096];
