@@ -660,9 +660,13 @@ impl<'a, R: Rows> Engine<'a, R> {
             .iter()
             .map(|e| (*e, self.sc.slots[e.pos as usize], self.inv(e.pos as usize)))
             .collect();
-        work.par_iter_mut().for_each(|(e, slot, inv)| {
-            e.score = refresh_slot(rows, e.gidx as usize, *inv, q, lambda, sel_vecs, slot);
-        });
+        // Row order: neighbouring rows (one episode's frames) are read from memory together.
+        work.sort_unstable_by_key(|w| w.0.gidx);
+        work.par_iter_mut()
+            .with_min_len(8)
+            .for_each(|(e, slot, inv)| {
+                e.score = refresh_slot(rows, e.gidx as usize, *inv, q, lambda, sel_vecs, slot);
+            });
         for ((e, slot, _), b) in work.into_iter().zip(batch.iter_mut()) {
             self.sc.slots[e.pos as usize] = slot;
             *b = e;
