@@ -29,7 +29,8 @@ pub fn dot_and_sqnorm(a: &[f32], q: &[f32]) -> (f32, f32) {
     #[cfg(target_arch = "x86_64")]
     if x86::has_avx512() {
         // SAFETY: as above.
-        return unsafe { x86::dot_sqnorm_512(a, q) };
+        // `a` doubles as the second vector: its loads hit L1.
+        return unsafe { x86::dot2_512(a, q, a) };
     }
     #[cfg(target_arch = "x86_64")]
     if x86::has_avx2_fma() {
@@ -309,43 +310,6 @@ mod x86 {
             i += 1;
         }
         (tx, ty)
-    }
-
-    #[target_feature(enable = "avx512f")]
-    pub unsafe fn dot_sqnorm_512(a: &[f32], q: &[f32]) -> (f32, f32) {
-        let n = a.len().min(q.len());
-        let (pa, pq) = (a.as_ptr(), q.as_ptr());
-        let mut d0 = _mm512_setzero_ps();
-        let mut d1 = _mm512_setzero_ps();
-        let mut s0 = _mm512_setzero_ps();
-        let mut s1 = _mm512_setzero_ps();
-        let mut i = 0;
-        while i + 32 <= n {
-            prefetch(pa, i);
-            prefetch(pa, i + 16);
-            let a0 = _mm512_loadu_ps(pa.add(i));
-            let a1 = _mm512_loadu_ps(pa.add(i + 16));
-            d0 = _mm512_fmadd_ps(a0, _mm512_loadu_ps(pq.add(i)), d0);
-            d1 = _mm512_fmadd_ps(a1, _mm512_loadu_ps(pq.add(i + 16)), d1);
-            s0 = _mm512_fmadd_ps(a0, a0, s0);
-            s1 = _mm512_fmadd_ps(a1, a1, s1);
-            i += 32;
-        }
-        if i + 16 <= n {
-            let a0 = _mm512_loadu_ps(pa.add(i));
-            d0 = _mm512_fmadd_ps(a0, _mm512_loadu_ps(pq.add(i)), d0);
-            s0 = _mm512_fmadd_ps(a0, a0, s0);
-            i += 16;
-        }
-        let mut td = _mm512_reduce_add_ps(_mm512_add_ps(d0, d1));
-        let mut ts = _mm512_reduce_add_ps(_mm512_add_ps(s0, s1));
-        while i < n {
-            let x = *pa.add(i);
-            td += x * *pq.add(i);
-            ts += x * x;
-            i += 1;
-        }
-        (td, ts)
     }
 
     #[target_feature(enable = "avx512f")]
@@ -649,10 +613,8 @@ mod tests {
                     assert!(close(x86::dot_f16(&h, &b), hexact));
                 }
                 if x86::has_avx512() {
-                    let (d, s) = x86::dot_sqnorm_512(&a, &b);
                     let (x, y) = x86::dot2_512(&a, &b, &a);
-                    assert!(close(x86::dot512(&a, &b), exact) && close(d, exact) && close(s, sq));
-                    assert!(close(x, exact) && close(y, sq));
+                    assert!(close(x86::dot512(&a, &b), exact) && close(x, exact) && close(y, sq));
                     assert!(close(x86::dot_f16_512(&h, &b), hexact));
                     let (x, y) = x86::dot2_f16_512(&h, &b, &b);
                     assert!(close(x, hexact) && close(y, hexact));
