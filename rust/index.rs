@@ -3,10 +3,11 @@
 //! The copy is normalised (under cosine) and stored as f32 or f16. Beside it sits an **int8
 //! sketch**: each row quantised with its own scale, plus the exact norm of its quantisation
 //! residual. By Cauchy-Schwarz, `|x.y - x^.y^| <= |x - x^| |y| + |x^| |y - y^|`, so one read of the
-//! sketch (a quarter of the f32 bytes) gives every row a rigorous interval for its relevance and
-//! for its similarity to the first pick. The engine then evaluates exactly, on the full-precision
-//! rows, only the few rows whose interval can still win; every other row is provably out. The
-//! answer is exactly the one the full-precision rows give.
+//! sketch (a quarter of the f32 bytes) gives every row a rigorous interval for its relevance; only
+//! rows whose interval reaches the best lower bound are read in full to find the first pick. The
+//! second step needs every row's similarity to that pick: an f16 index reads its (exact) f16 rows
+//! once; an f32 index reads an **f16 copy** with the same kind of bounds (~1e-3 wide, tight enough
+//! that only a handful of rows are read in full). The answer is exactly the one the stored rows give.
 
 use crate::error::{CoreError, Result};
 use crate::kernels;

@@ -13,14 +13,16 @@
 //!   every item's `max sim` up to date against the first selection.
 //! * **Lazy greedy evaluation** (Minoux 1978). Once `C` is non-empty, adding items to `C` can only
 //!   raise `max sim`, so an item's score can only fall: a stale score is an upper bound. Items sit
-//!   in a max-heap keyed by their (possibly stale) score; the top is re-evaluated against the
+//!   in a max-heap keyed by their (possibly stale) score (the best few thousand; the rest join in
+//!   tiers only if the heap's top falls below them); the top is re-evaluated against the
 //!   selections it has not seen yet and pushed back, until the top is current, which is then the
 //!   exact argmax. Usually only a handful of rows are touched per step instead of the whole memory.
 //! * Re-evaluations run in small parallel batches; each one reads a row once and catches it up on
 //!   every selection it missed, so the total work never exceeds the plain incremental algorithm's.
 //!
-//! [`crate::index::MemoryIndex`] adds bounds from an int8 sketch so that even the first two passes
-//! read a quarter of the bytes.
+//! [`crate::index::MemoryIndex`] replaces the first pass by one over an int8 sketch (a quarter of
+//! the bytes) and, for float32 storage, the second by one over an f16 copy (half), both with
+//! rigorous error bounds, so that only rows the bounds cannot rule out are read in full.
 
 use crate::error::{CoreError, Result};
 use crate::kernels;
