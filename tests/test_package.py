@@ -81,7 +81,10 @@ def test_cli_reports_bad_arguments(tmp_path):
                         str(tmp_path), "--frames", "500", "--dim", "16", "--lambda", "2"],
                        capture_output=True, text=True)
     assert r.returncode == 2
-    assert "lambda_" in r.stderr
+    assert "--lambda: must be in [0, 1], got 2" in r.stderr
+    r = subprocess.run([sys.executable, "-m", "select2plan.cli", "demo", "--frames", "0"],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "--frames: must be at least 1" in r.stderr
 
 
 def test_type_stubs_match_the_native_module():

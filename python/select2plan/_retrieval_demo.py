@@ -111,7 +111,10 @@ def run(out: Path, *, n: int, dim: int, k: int, lambda_: float, seed: int) -> di
     anchor = int(rng.integers(0, n))
     noise = rng.standard_normal(dim).astype(np.float32)
     query = e[anchor] + np.float32(0.3 / np.sqrt(dim)) * noise
-    others = np.flatnonzero(mem.episode != mem.episode[anchor])  # a new visit: not its episode
+    # A new visit: retrieve from the other episodes (from all frames if there is only one).
+    others = np.flatnonzero(mem.episode != mem.episode[anchor])
+    if len(others) == 0:
+        others = np.arange(n)
     print(f"memory: {n} frames x {dim} dims ({e.nbytes / 2**20:.0f} MiB), "
           f"{len(np.unique(mem.episode))} episodes in {len(np.unique(mem.room))} rooms; "
           f"query: a new frame near room {mem.room[anchor]}")
