@@ -165,6 +165,8 @@ struct HalfSketch {
     norm: f32,
 }
 
+/// Rounds `x` into `out` and bounds the rounding. A row beyond f16's range gets an infinite
+/// bound: the second step then always evaluates it exactly.
 fn half_sketch(x: &[f32], out: &mut [f16]) -> HalfSketch {
     let (mut resid, mut norm) = (0f64, 0f64);
     for (h, &v) in out.iter_mut().zip(x) {
@@ -172,6 +174,12 @@ fn half_sketch(x: &[f32], out: &mut [f16]) -> HalfSketch {
         let hv = h.to_f64();
         resid += (v as f64 - hv) * (v as f64 - hv);
         norm += hv * hv;
+    }
+    if !(resid.is_finite() && norm.is_finite()) {
+        return HalfSketch {
+            resid: f32::INFINITY,
+            norm: f32::INFINITY,
+        };
     }
     let m = 1.0 + 1e-12;
     HalfSketch {
@@ -252,75 +260,77 @@ impl MemoryIndex {
             }
             Ok(())
         };
-        let store = match dtype {
-            DType::F32 => {
-                let mut data = vec![0f32; n * dim];
-                data.par_chunks_mut(dim * 256)
-                    .zip(codes.par_chunks_mut(dim * 256))
-                    .zip(sketch.par_chunks_mut(256))
-                    .enumerate()
-                    .try_for_each(|(c, ((d, cd), sk))| -> Result<()> {
-                        for (o, ((row, crow), s)) in d
-                            .chunks_mut(dim)
-                            .zip(cd.chunks_mut(dim))
-                            .zip(sk.iter_mut())
-                            .enumerate()
-                        {
-                            prep(c * 256 + o, row)?;
-                            *s = quantise(row, crow);
-                        }
-                        Ok(())
-                    })?;
-                Store::F32(data)
-            }
-            DType::F16 => {
-                let mut data = vec![f16::ZERO; n * dim];
-                data.par_chunks_mut(dim * 256)
-                    .zip(codes.par_chunks_mut(dim * 256))
-                    .zip(sketch.par_chunks_mut(256))
-                    .enumerate()
-                    .try_for_each(|(c, ((d, cd), sk))| -> Result<()> {
-                        let mut buf = vec![0f32; dim];
-                        for (o, ((hrow, crow), s)) in d
-                            .chunks_mut(dim)
-                            .zip(cd.chunks_mut(dim))
-                            .zip(sk.iter_mut())
-                            .enumerate()
-                        {
-                            let g = c * 256 + o;
-                            prep(g, &mut buf)?;
-                            for (h, x) in hrow.iter_mut().zip(buf.iter_mut()) {
-                                *h = f16::from_f32(*x);
-                                if !h.is_finite() {
-                                    return Err(CoreError::invalid(
-                                        "embeddings",
-                                        format!(
-                                            "row {g} has a value ({x}) beyond float16's range \
-                                             (65504); use dtype=\"float32\""
-                                        ),
-                                    ));
-                                }
-                                // The sketch describes the stored (rounded) values.
-                                *x = h.to_f32();
-                            }
-                            *s = quantise(&buf, crow);
-                        }
-                        Ok(())
-                    })?;
-                Store::F16(data)
-            }
+        // One sweep per row: prepare it, round it to f16 (the store, or the f32 store's f16
+        // copy), and sketch it.
+        let mut half = vec![f16::ZERO; n * dim];
+        let mut data = match dtype {
+            DType::F32 => vec![0f32; n * dim],
+            DType::F16 => Vec::new(),
         };
-        let half = match &store {
-            Store::F32(data) => {
-                let mut h = vec![f16::ZERO; n * dim];
-                let mut hs = vec![HalfSketch::default(); n];
-                h.par_chunks_mut(dim)
-                    .zip(hs.par_chunks_mut(1))
-                    .zip(data.par_chunks(dim))
-                    .for_each(|((h, s), x)| s[0] = half_sketch(x, h));
-                Some((h, hs))
-            }
-            Store::F16(_) => None,
+        let mut half_sk = vec![HalfSketch::default(); if dtype == DType::F32 { n } else { 0 }];
+        let fill =
+            |g: usize, x: &mut [f32], h: &mut [f16], c: &mut [i8], hs: Option<&mut HalfSketch>| {
+                prep(g, x)?;
+                match hs {
+                    Some(hs) => *hs = half_sketch(x, h),
+                    None => {
+                        for (h, x) in h.iter_mut().zip(x.iter_mut()) {
+                            *h = f16::from_f32(*x);
+                            if !h.is_finite() {
+                                return Err(CoreError::invalid(
+                                    "embeddings",
+                                    format!(
+                                    "row {g} has a value ({x}) beyond float16's range (65504); \
+                                     use dtype=\"float32\""
+                                ),
+                                ));
+                            }
+                            // The sketch describes the stored (rounded) values.
+                            *x = h.to_f32();
+                        }
+                    }
+                }
+                Ok(quantise(x, c))
+            };
+        const ROWS: usize = 256;
+        let rows = half
+            .par_chunks_mut(dim * ROWS)
+            .zip(codes.par_chunks_mut(dim * ROWS))
+            .zip(sketch.par_chunks_mut(ROWS))
+            .enumerate();
+        match dtype {
+            DType::F32 => rows
+                .zip(data.par_chunks_mut(dim * ROWS))
+                .zip(half_sk.par_chunks_mut(ROWS))
+                .try_for_each(|(((c, ((h, cd), sk)), d), hs)| -> Result<()> {
+                    for (o, ((((x, h), cr), s), hs)) in d
+                        .chunks_mut(dim)
+                        .zip(h.chunks_mut(dim))
+                        .zip(cd.chunks_mut(dim))
+                        .zip(sk.iter_mut())
+                        .zip(hs.iter_mut())
+                        .enumerate()
+                    {
+                        *s = fill(c * ROWS + o, x, h, cr, Some(hs))?;
+                    }
+                    Ok(())
+                })?,
+            DType::F16 => rows.try_for_each(|(c, ((h, cd), sk))| -> Result<()> {
+                let mut buf = vec![0f32; dim];
+                for (o, ((h, cr), s)) in h
+                    .chunks_mut(dim)
+                    .zip(cd.chunks_mut(dim))
+                    .zip(sk.iter_mut())
+                    .enumerate()
+                {
+                    *s = fill(c * ROWS + o, &mut buf, h, cr, None)?;
+                }
+                Ok(())
+            })?,
+        }
+        let (store, half) = match dtype {
+            DType::F32 => (Store::F32(data), Some((half, half_sk))),
+            DType::F16 => (Store::F16(half), None),
         };
         Ok(MemoryIndex {
             n,
@@ -580,6 +590,11 @@ impl MemoryIndex {
                         continue;
                     }
                     let g = gidx(cand, c * chunk + o);
+                    if !hs[g].resid.is_finite() || !c_hs.resid.is_finite() {
+                        // No f16 bound for this pair: always evaluate it exactly.
+                        *key = f32::INFINITY;
+                        continue;
+                    }
                     let row = &h[g * dim..(g + 1) * dim];
                     let (xr, xh, xn) = (
                         hs[g].resid as f64,

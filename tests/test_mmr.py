@@ -115,6 +115,18 @@ def test_float16_index_is_exact_for_its_stored_rows(rng):
         assert_same_mmr(idx.mmr(q, 10, lambda_), want)
 
 
+def test_float32_index_beyond_float16_range(rng):
+    """Dot-metric rows too large for the f32 index's f16 copy are still answered exactly."""
+    e = (rng.standard_normal((5000, 16)) * 1e5).astype(np.float32)
+    e[::7] /= 1e5  # a mix of representable and non-representable rows
+    q = e[3] / 1e5
+    for lambda_ in (0.3, 0.5, 0.9):
+        want = select2plan.mmr(e, q, 8, lambda_, metric="dot")
+        got = select2plan.MemoryIndex(e, metric="dot").mmr(q, 8, lambda_)
+        assert np.array_equal(got[0], want[0])
+        np.testing.assert_allclose(got[1], want[1], rtol=1e-5)
+
+
 def test_lambda_one_is_stable_top_k(rng):
     base = rng.standard_normal((7, 16)).astype(np.float32)
     e = np.tile(base, (6, 1))  # every row appears 6 times: exact ties

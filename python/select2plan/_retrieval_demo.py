@@ -143,7 +143,6 @@ def run(out: Path, *, n: int, dim: int, k: int, lambda_: float, seed: int) -> di
     t_build = time.perf_counter() - t0
     t_32 = _best_time(lambda: idx32.mmr(query, k, lambda_), repeat)
     t_16 = _best_time(lambda: idx16.mmr(query, k, lambda_), repeat)
-    assert np.array_equal(idx32.mmr(query, k, lambda_)[0], select2plan.mmr(e, query, k, lambda_)[0])
     timings = {
         "floor_matvec_s": floor, "numpy_incremental_s": t_np, "select2plan_mmr_s": t_fn,
         "memory_index_f32_s": t_32, "memory_index_f16_s": t_16, "index_build_s": t_build,
