@@ -2,9 +2,28 @@
 
 The public API. ``import select2plan`` loads only numpy and the native core: heavy optional
 back-ends (torch, transformers, ultralytics, segment-anything, google-genai, qdrant-client,
-ai2thor) are imported lazily by the components that need them.
+ai2thor) and OpenCV are imported lazily by the components that need them.
 """
 
-from select2plan._core import MemoryIndex, __version__, mmr
+from select2plan._core import (
+    DifferentialDrive,
+    MemoryIndex,
+    PathTracker,
+    Unicycle,
+    __version__,
+    floor_clearance,
+    mmr,
+)
+from select2plan._geometry import Keypoints, concentric_keypoints
 
-__all__ = ["MemoryIndex", "__version__", "mmr"]
+__all__ = [
+    "DifferentialDrive",
+    "Keypoints",
+    "MemoryIndex",
+    "PathTracker",
+    "Unicycle",
+    "__version__",
+    "concentric_keypoints",
+    "floor_clearance",
+    "mmr",
+]

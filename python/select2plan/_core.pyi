@@ -5,7 +5,16 @@ from typing import Literal, final
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["MemoryIndex", "__version__", "mmr"]
+__all__ = [
+    "DifferentialDrive",
+    "MemoryIndex",
+    "PathTracker",
+    "Unicycle",
+    "__version__",
+    "concentric_keypoints",
+    "floor_clearance",
+    "mmr",
+]
 
 __version__: str
 
@@ -68,3 +77,117 @@ class MemoryIndex:
     def dtype(self) -> str: ...
     @property
     def nbytes(self) -> int: ...
+
+_F32 = npt.NDArray[np.float32]
+_KeypointArrays = tuple[
+    npt.NDArray[np.int32], _F32, npt.NDArray[np.int32], _F32, _F32 | None
+]
+
+def concentric_keypoints(
+    floor_mask: npt.ArrayLike,
+    center: npt.ArrayLike,
+    *,
+    ring_spacing: float,
+    point_spacing: float | None = None,
+    max_radius: float | None = None,
+    clearance: float = 0.0,
+    start_angle: float = 0.0,
+    floor_homography: npt.ArrayLike | None = None,
+) -> _KeypointArrays:
+    """Raw arrays (labels, xy, ring, angle, floor_xy | None); the public wrapper is
+    :func:`select2plan.concentric_keypoints`."""
+
+def floor_clearance(floor_mask: npt.ArrayLike) -> _F32:
+    """Exact Euclidean distance (pixels) from each pixel to the nearest non-floor pixel: 0 on
+    non-floor pixels, inf everywhere when the mask is all floor."""
+
+@final
+class PathTracker:
+    """Tracks the polyline from the robot's pose at the first step through ``waypoints`` with
+    PD on the signed cross-track error plus a proportional heading term (Robinson et al.,
+    IROS 2023). Defaults are for floor metres and seconds."""
+
+    def __new__(
+        cls,
+        waypoints: npt.ArrayLike,
+        *,
+        kp: float | None = None,
+        kd: float | None = None,
+        k_heading: float | None = None,
+        v_max: float | None = None,
+        omega_max: float | None = None,
+        goal_tolerance: float | None = None,
+        slow_radius: float | None = None,
+        min_speed: float | None = None,
+    ) -> PathTracker: ...
+    def step(self, x: float, y: float, theta: float, dt: float) -> tuple[float, float]:
+        """One control step from pose (x, y, theta) over ``dt``: returns (v, omega)."""
+    def reset(self, waypoints: npt.ArrayLike) -> None:
+        """Replaces the path (a re-plan); the next step starts it from the robot's pose."""
+    def simulate(
+        self,
+        start: tuple[float, float, float],
+        *,
+        dt: float,
+        max_steps: int = 10000,
+        wheel_base: float | None = None,
+        max_wheel_speed: float | None = None,
+    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], bool]:
+        """Closed loop in Rust: (poses [T, 3], cross-track errors [T - 1], done)."""
+    @property
+    def waypoints(self) -> npt.NDArray[np.float64]: ...
+    @property
+    def cross_track_error(self) -> float: ...
+    @property
+    def heading_error(self) -> float: ...
+    @property
+    def waypoints_reached(self) -> int: ...
+    @property
+    def done(self) -> bool: ...
+    @property
+    def segment(self) -> int: ...
+    @property
+    def gains(self) -> dict[str, float]: ...
+
+@final
+class Unicycle:
+    """A unicycle (x, y, theta) integrated exactly for constant (v, omega)."""
+
+    def __new__(cls, x: float = 0.0, y: float = 0.0, theta: float = 0.0) -> Unicycle: ...
+    def step(self, v: float, omega: float, dt: float) -> None: ...
+    @property
+    def x(self) -> float: ...
+    @property
+    def y(self) -> float: ...
+    @property
+    def theta(self) -> float: ...
+    @property
+    def pose(self) -> tuple[float, float, float]: ...
+
+@final
+class DifferentialDrive:
+    """A unicycle with wheel speed limits; over-limit commands are scaled, curvature kept."""
+
+    def __new__(
+        cls,
+        x: float = 0.0,
+        y: float = 0.0,
+        theta: float = 0.0,
+        *,
+        wheel_base: float,
+        max_wheel_speed: float,
+    ) -> DifferentialDrive: ...
+    def step(self, v: float, omega: float, dt: float) -> None: ...
+    def limit(self, v: float, omega: float) -> tuple[float, float]: ...
+    @property
+    def x(self) -> float: ...
+    @property
+    def y(self) -> float: ...
+    @property
+    def theta(self) -> float: ...
+    @property
+    def pose(self) -> tuple[float, float, float]: ...
+    @property
+    def wheel_base(self) -> float: ...
+    @property
+    def max_wheel_speed(self) -> float: ...

@@ -1,0 +1,144 @@
+"""TPV keypoints: the concentric rings of numbered floor points and their label <-> pixel map.
+
+The geometry runs in the Rust core (``rust/keypoints.rs``); this module wraps its arrays in a
+small frozen dataclass that the annotator, the planners and the dataset format share.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from select2plan import _core
+
+
+@dataclass(frozen=True, eq=False)
+class Keypoints:
+    """Numbered candidate points of one frame; label 0 is the robot at ``center``.
+
+    ``xy`` is in image pixels (x = column, y = row). ``ring`` is 1-based, ``angle`` in radians
+    (image frame, or the floor frame when the rings were laid on the floor plane, in which case
+    ``floor_xy`` holds the floor coordinates of each point).
+    """
+
+    labels: npt.NDArray[np.int32]
+    xy: npt.NDArray[np.float32]
+    ring: npt.NDArray[np.int32]
+    angle: npt.NDArray[np.float32]
+    center: tuple[float, float]
+    floor_xy: npt.NDArray[np.float32] | None = None
+
+    def __post_init__(self) -> None:
+        n = len(self.labels)
+        if self.xy.shape != (n, 2) or self.ring.shape != (n,) or self.angle.shape != (n,):
+            raise ValueError(f"keypoints: inconsistent shapes labels {self.labels.shape}, "
+                             f"xy {self.xy.shape}, ring {self.ring.shape}, "
+                             f"angle {self.angle.shape}")
+        if self.floor_xy is not None and self.floor_xy.shape != (n, 2):
+            raise ValueError(f"keypoints: floor_xy has shape {self.floor_xy.shape}, "
+                             f"expected ({n}, 2)")
+        if n and (self.labels.min() < 1 or len(np.unique(self.labels)) != n):
+            raise ValueError("keypoints: labels must be distinct integers >= 1 (0 is the robot)")
+
+    def __len__(self) -> int:
+        return len(self.labels)
+
+    def label_map(self) -> dict[int, tuple[float, float]]:
+        """label -> (x, y) pixel, including 0 -> the robot."""
+        out = {0: (float(self.center[0]), float(self.center[1]))}
+        for label, (x, y) in zip(self.labels.tolist(), self.xy.tolist(), strict=True):
+            out[int(label)] = (float(x), float(y))
+        return out
+
+    def point(self, label: int) -> tuple[float, float]:
+        """The pixel of one label (0 = the robot); ValueError naming an unknown label."""
+        if label == 0:
+            return (float(self.center[0]), float(self.center[1]))
+        idx = np.flatnonzero(self.labels == label)
+        if len(idx) == 0:
+            raise ValueError(f"label {label} is not a keypoint of this frame "
+                             f"(labels are 0..{int(self.labels.max()) if len(self) else 0})")
+        x, y = self.xy[idx[0]]
+        return (float(x), float(y))
+
+    def path(self, labels: Iterable[int], *, include_robot: bool = True) -> npt.NDArray[np.float32]:
+        """Pixel polyline through ``labels`` (float32 [n, 2]), starting at the robot by default."""
+        pts = [self.point(int(lab)) for lab in labels]
+        if include_robot:
+            pts.insert(0, self.point(0))
+        return np.asarray(pts, dtype=np.float32).reshape(-1, 2)
+
+    def validate_labels(self, labels: Sequence[int]) -> None:
+        """ValueError naming the first label that is not a keypoint of this frame."""
+        known = set(self.labels.tolist())
+        for lab in labels:
+            if int(lab) != 0 and int(lab) not in known:
+                raise ValueError(f"label {lab} is not a keypoint of this frame")
+
+    def to_json(self) -> dict[str, Any]:
+        """A JSON-serialisable dict (the TPV dataset format stores this)."""
+        d: dict[str, Any] = {
+            "center": [float(self.center[0]), float(self.center[1])],
+            "labels": self.labels.tolist(),
+            "xy": np.round(self.xy.astype(np.float64), 3).tolist(),
+            "ring": self.ring.tolist(),
+            "angle": np.round(self.angle.astype(np.float64), 6).tolist(),
+        }
+        if self.floor_xy is not None:
+            d["floor_xy"] = np.round(self.floor_xy.astype(np.float64), 4).tolist()
+        return d
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> Keypoints:
+        """Inverse of :meth:`to_json`; ValueError naming a missing or malformed field."""
+        try:
+            center = d["center"]
+            labels = np.asarray(d["labels"], dtype=np.int32).reshape(-1)
+            xy = np.asarray(d["xy"], dtype=np.float32).reshape(-1, 2)
+            ring = np.asarray(d["ring"], dtype=np.int32).reshape(-1)
+            angle = np.asarray(d["angle"], dtype=np.float32).reshape(-1)
+            floor = d.get("floor_xy")
+            floor_xy = None if floor is None else np.asarray(floor, np.float32).reshape(-1, 2)
+            cx, cy = (float(center[0]), float(center[1]))
+        except KeyError as e:
+            raise ValueError(f"keypoints: missing field {e.args[0]!r}") from None
+        except (TypeError, ValueError, IndexError) as e:
+            raise ValueError(f"keypoints: malformed field ({e})") from None
+        return cls(labels=labels, xy=xy, ring=ring, angle=angle, center=(cx, cy),
+                   floor_xy=floor_xy)
+
+
+def concentric_keypoints(
+    floor_mask: npt.ArrayLike,
+    center: tuple[float, float] | Sequence[float],
+    *,
+    ring_spacing: float,
+    point_spacing: float | None = None,
+    max_radius: float | None = None,
+    clearance: float = 0.0,
+    start_angle: float = 0.0,
+    floor_homography: npt.ArrayLike | None = None,
+) -> Keypoints:
+    """Concentric rings of numbered keypoints around the robot at ``center`` (x, y pixels).
+
+    Ring j has radius ``j * ring_spacing``; each ring holds equally spaced angles whose spacing
+    between neighbours is as close as possible to ``point_spacing`` (default ``ring_spacing``)
+    and never below 0.9 of it. A point is kept when its pixel is inside the image, on the floor
+    mask (non-zero = floor) and at least ``clearance`` pixels (exact Euclidean distance
+    transform) from every non-floor pixel. Labels run ring by ring, then by angle from
+    ``start_angle``.
+
+    With ``floor_homography`` (3x3, image pixel -> floor plane), the rings are laid on the floor:
+    ``ring_spacing``, ``point_spacing`` and ``max_radius`` are then floor units (e.g. metres)
+    and far points are not denser on the floor than near ones; ``clearance`` stays in pixels.
+    """
+    labels, xy, ring, angle, floor_xy = _core.concentric_keypoints(
+        floor_mask, center, ring_spacing=ring_spacing, point_spacing=point_spacing,
+        max_radius=max_radius, clearance=clearance, start_angle=start_angle,
+        floor_homography=floor_homography)
+    return Keypoints(labels=labels, xy=xy, ring=ring, angle=angle,
+                     center=(float(center[0]), float(center[1])), floor_xy=floor_xy)

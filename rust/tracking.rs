@@ -1,0 +1,544 @@
+//! Piecewise-linear path tracking for the TPV robot, and the vehicle models that close the loop
+//! in simulation.
+//!
+//! Control law: PD on the signed cross-track error plus a proportional term on the heading
+//! error, as in the visual-servoing controller the paper uses (L. Robinson, D. De Martini,
+//! M. Gadd, P. Newman, "Visual Servoing on Wheels: Robust Robot Orientation Estimation in
+//! Remote Viewpoint Control", IROS 2023; cross-track/heading formulation as in Thrun et al.,
+//! "Stanley: The Robot that Won the DARPA Grand Challenge", J. Field Robotics 2006):
+//!
+//! `omega = k_heading * e_theta - kp * e_ct - kd * d(e_ct)/dt`, saturated to `omega_max`;
+//! `v = v_max * max(0, cos e_theta) * clamp(d_goal / slow_radius, min_speed, 1)`, so the robot
+//! turns in place when misaligned by more than 90 degrees and slows down near the goal.
+//!
+//! Frame-agnostic: any planar frame (image pixels with y down, or floor metres) works as long as
+//! the heading is `atan2(dy, dx)` in the same frame. A positive cross-track error means the
+//! robot is on the positive-rotation side of the path direction.
+
+use crate::error::{CoreError, Result};
+use std::f64::consts::PI;
+
+/// Wraps an angle to (-pi, pi].
+pub fn wrap_angle(a: f64) -> f64 {
+    let w = a.rem_euclid(2.0 * PI);
+    if w > PI {
+        w - 2.0 * PI
+    } else {
+        w
+    }
+}
+
+/// Gains and limits of [`PathTracker`]; the defaults are tuned for floor metres and seconds.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TrackerGains {
+    /// Cross-track proportional gain (rad/s per unit of error).
+    pub kp: f64,
+    /// Cross-track derivative gain (rad per unit of error).
+    pub kd: f64,
+    /// Heading proportional gain (1/s).
+    pub k_heading: f64,
+    /// Largest forward speed (units/s).
+    pub v_max: f64,
+    /// Largest turn rate (rad/s).
+    pub omega_max: f64,
+    /// Distance to the last waypoint at which the path is done (units).
+    pub goal_tolerance: f64,
+    /// Distance to the last waypoint below which the speed ramps down (units).
+    pub slow_radius: f64,
+    /// Smallest fraction of `v_max` while aligned and approaching the goal.
+    pub min_speed: f64,
+}
+
+impl Default for TrackerGains {
+    fn default() -> Self {
+        TrackerGains {
+            kp: 3.0,
+            kd: 0.6,
+            k_heading: 2.5,
+            v_max: 0.5,
+            omega_max: 2.0,
+            goal_tolerance: 0.05,
+            slow_radius: 0.4,
+            min_speed: 0.15,
+        }
+    }
+}
+
+impl TrackerGains {
+    /// Refuses non-finite or negative gains and non-positive limits, naming the field.
+    pub fn validate(&self) -> Result<()> {
+        let nonneg = [
+            ("kp", self.kp),
+            ("kd", self.kd),
+            ("k_heading", self.k_heading),
+        ];
+        for (name, v) in nonneg {
+            if !v.is_finite() || v < 0.0 {
+                return Err(CoreError::invalid(
+                    name,
+                    format!("must be finite and >= 0, got {v}"),
+                ));
+            }
+        }
+        let pos = [
+            ("v_max", self.v_max),
+            ("omega_max", self.omega_max),
+            ("goal_tolerance", self.goal_tolerance),
+            ("slow_radius", self.slow_radius),
+        ];
+        for (name, v) in pos {
+            if !v.is_finite() || v <= 0.0 {
+                return Err(CoreError::invalid(
+                    name,
+                    format!("must be finite and > 0, got {v}"),
+                ));
+            }
+        }
+        if !(self.min_speed.is_finite() && self.min_speed > 0.0 && self.min_speed <= 1.0) {
+            return Err(CoreError::invalid(
+                "min_speed",
+                format!("must be in (0, 1], got {}", self.min_speed),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Tracks a polyline from the robot's first pose through `waypoints`; see the module docs.
+#[derive(Clone, Debug)]
+pub struct PathTracker {
+    gains: TrackerGains,
+    waypoints: Vec<[f64; 2]>,
+    /// Start point (the pose at the first step) followed by the waypoints; empty until then.
+    path: Vec<[f64; 2]>,
+    /// Current segment: `path[seg] -> path[seg + 1]`.
+    seg: usize,
+    last_cte: Option<f64>,
+    cross_track_error: f64,
+    heading_error: f64,
+    waypoints_reached: usize,
+    done: bool,
+}
+
+fn check_waypoints(waypoints: &[[f64; 2]]) -> Result<()> {
+    if waypoints.is_empty() {
+        return Err(CoreError::invalid(
+            "waypoints",
+            "needs at least one waypoint",
+        ));
+    }
+    if let Some(i) = waypoints
+        .iter()
+        .position(|p| !(p[0].is_finite() && p[1].is_finite()))
+    {
+        return Err(CoreError::invalid(
+            "waypoints",
+            format!("waypoint {i} is not finite: {:?}", waypoints[i]),
+        ));
+    }
+    Ok(())
+}
+
+impl PathTracker {
+    /// A tracker for `waypoints` (at least one, finite) with `gains`.
+    pub fn new(waypoints: &[[f64; 2]], gains: TrackerGains) -> Result<Self> {
+        gains.validate()?;
+        check_waypoints(waypoints)?;
+        Ok(PathTracker {
+            gains,
+            waypoints: waypoints.to_vec(),
+            path: Vec::new(),
+            seg: 0,
+            last_cte: None,
+            cross_track_error: 0.0,
+            heading_error: 0.0,
+            waypoints_reached: 0,
+            done: false,
+        })
+    }
+
+    /// Replaces the path (a re-plan); the next step starts it from the robot's pose.
+    pub fn reset(&mut self, waypoints: &[[f64; 2]]) -> Result<()> {
+        check_waypoints(waypoints)?;
+        *self = PathTracker::new(waypoints, self.gains)?;
+        Ok(())
+    }
+
+    /// Gains in use.
+    pub fn gains(&self) -> &TrackerGains {
+        &self.gains
+    }
+
+    /// The waypoints being tracked.
+    pub fn waypoints(&self) -> &[[f64; 2]] {
+        &self.waypoints
+    }
+
+    /// Signed cross-track error after the last step.
+    pub fn cross_track_error(&self) -> f64 {
+        self.cross_track_error
+    }
+
+    /// Heading error (path direction - robot heading) in (-pi, pi] after the last step.
+    pub fn heading_error(&self) -> f64 {
+        self.heading_error
+    }
+
+    /// How many waypoints have been passed so far (the re-plan trigger).
+    pub fn waypoints_reached(&self) -> usize {
+        self.waypoints_reached
+    }
+
+    /// Whether the robot is within `goal_tolerance` of the last waypoint.
+    pub fn done(&self) -> bool {
+        self.done
+    }
+
+    /// Index of the segment being tracked (0 = start -> first waypoint).
+    pub fn segment(&self) -> usize {
+        self.seg
+    }
+
+    /// One control step from pose `(x, y, theta)` over `dt`: returns `(v, omega)`.
+    pub fn step(&mut self, x: f64, y: f64, theta: f64, dt: f64) -> Result<(f64, f64)> {
+        for (name, v) in [("x", x), ("y", y), ("theta", theta)] {
+            if !v.is_finite() {
+                return Err(CoreError::invalid(name, format!("must be finite, got {v}")));
+            }
+        }
+        if !(dt.is_finite() && dt > 0.0) {
+            return Err(CoreError::invalid("dt", format!("must be > 0, got {dt}")));
+        }
+        if self.path.is_empty() {
+            self.path.push([x, y]);
+            self.path.extend_from_slice(&self.waypoints);
+        }
+        let g = self.gains;
+        let last = self.path.len() - 1;
+        let goal = self.path[last];
+        let d_goal = ((goal[0] - x).powi(2) + (goal[1] - y).powi(2)).sqrt();
+        if self.done || d_goal <= g.goal_tolerance {
+            self.done = true;
+            self.waypoints_reached = self.waypoints.len();
+            self.seg = last.saturating_sub(1);
+            self.cross_track_error = 0.0;
+            self.heading_error = 0.0;
+            return Ok((0.0, 0.0));
+        }
+
+        // Advance past segments whose end the projection has passed, or whose end is within
+        // the tolerance (a waypoint counts as reached either way); zero-length ones are skipped.
+        let mut switched = false;
+        let (mut ct, mut along, mut seg_heading);
+        loop {
+            let a = self.path[self.seg];
+            let b = self.path[self.seg + 1];
+            let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+            let len = (dx * dx + dy * dy).sqrt();
+            let is_last = self.seg + 1 == last;
+            if len < 1e-12 {
+                if is_last {
+                    // Degenerate final segment: aim straight at the goal.
+                    ct = 0.0;
+                    along = 0.0;
+                    seg_heading = (goal[1] - y).atan2(goal[0] - x);
+                    break;
+                }
+                self.seg += 1;
+                self.waypoints_reached = self.waypoints_reached.max(self.seg);
+                switched = true;
+                continue;
+            }
+            let (ux, uy) = (dx / len, dy / len);
+            let (px, py) = (x - a[0], y - a[1]);
+            along = px * ux + py * uy;
+            ct = ux * py - uy * px;
+            seg_heading = uy.atan2(ux);
+            let near_end = ((b[0] - x).powi(2) + (b[1] - y).powi(2)).sqrt() <= g.goal_tolerance;
+            if !is_last && (along >= len || near_end) {
+                self.seg += 1;
+                self.waypoints_reached = self.waypoints_reached.max(self.seg);
+                switched = true;
+                continue;
+            }
+            if is_last && along >= len {
+                // Overshot the goal sideways: steer straight at it.
+                ct = 0.0;
+                seg_heading = (goal[1] - y).atan2(goal[0] - x);
+            }
+            break;
+        }
+        let _ = along;
+        let e_theta = wrap_angle(seg_heading - theta);
+        let de = match (self.last_cte, switched) {
+            (Some(prev), false) => (ct - prev) / dt,
+            _ => 0.0,
+        };
+        self.last_cte = Some(ct);
+        self.cross_track_error = ct;
+        self.heading_error = e_theta;
+
+        let omega =
+            (g.k_heading * e_theta - g.kp * ct - g.kd * de).clamp(-g.omega_max, g.omega_max);
+        let align = e_theta.cos().max(0.0);
+        let approach = (d_goal / g.slow_radius).clamp(g.min_speed, 1.0);
+        let v = g.v_max * align * approach;
+        Ok((v, omega))
+    }
+}
+
+/// A unicycle: pose `(x, y, theta)` driven by forward speed and turn rate.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Unicycle {
+    /// Position x.
+    pub x: f64,
+    /// Position y.
+    pub y: f64,
+    /// Heading, atan2(dy, dx) in the same frame, kept in (-pi, pi].
+    pub theta: f64,
+}
+
+impl Unicycle {
+    /// A unicycle at a finite pose.
+    pub fn new(x: f64, y: f64, theta: f64) -> Result<Self> {
+        for (name, v) in [("x", x), ("y", y), ("theta", theta)] {
+            if !v.is_finite() {
+                return Err(CoreError::invalid(name, format!("must be finite, got {v}")));
+            }
+        }
+        Ok(Unicycle {
+            x,
+            y,
+            theta: wrap_angle(theta),
+        })
+    }
+
+    /// Advances by `dt` with constant `(v, omega)`, integrated exactly (an arc of a circle).
+    pub fn step(&mut self, v: f64, omega: f64, dt: f64) -> Result<()> {
+        for (name, val) in [("v", v), ("omega", omega)] {
+            if !val.is_finite() {
+                return Err(CoreError::invalid(
+                    name,
+                    format!("must be finite, got {val}"),
+                ));
+            }
+        }
+        if !(dt.is_finite() && dt > 0.0) {
+            return Err(CoreError::invalid("dt", format!("must be > 0, got {dt}")));
+        }
+        let th = self.theta;
+        let dth = omega * dt;
+        if dth.abs() < 1e-9 {
+            // Straight-line limit (second-order in dth).
+            let mid = th + 0.5 * dth;
+            self.x += v * dt * mid.cos();
+            self.y += v * dt * mid.sin();
+        } else {
+            let r = v / omega;
+            self.x += r * ((th + dth).sin() - th.sin());
+            self.y -= r * ((th + dth).cos() - th.cos());
+        }
+        self.theta = wrap_angle(th + dth);
+        Ok(())
+    }
+}
+
+/// A differential-drive robot: a unicycle whose wheel speeds are limited; commands beyond the
+/// limit are scaled down together, which keeps the commanded curvature.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DifferentialDrive {
+    /// The pose.
+    pub body: Unicycle,
+    /// Distance between the wheels.
+    pub wheel_base: f64,
+    /// Largest wheel rim speed.
+    pub max_wheel_speed: f64,
+}
+
+impl DifferentialDrive {
+    /// A robot at a finite pose with positive wheel base and wheel speed limit.
+    pub fn new(x: f64, y: f64, theta: f64, wheel_base: f64, max_wheel_speed: f64) -> Result<Self> {
+        if !(wheel_base.is_finite() && wheel_base > 0.0) {
+            return Err(CoreError::invalid(
+                "wheel_base",
+                format!("must be > 0, got {wheel_base}"),
+            ));
+        }
+        if !(max_wheel_speed.is_finite() && max_wheel_speed > 0.0) {
+            return Err(CoreError::invalid(
+                "max_wheel_speed",
+                format!("must be > 0, got {max_wheel_speed}"),
+            ));
+        }
+        Ok(DifferentialDrive {
+            body: Unicycle::new(x, y, theta)?,
+            wheel_base,
+            max_wheel_speed,
+        })
+    }
+
+    /// The (v, omega) actually executed for a command, after the wheel limits.
+    pub fn limit(&self, v: f64, omega: f64) -> (f64, f64) {
+        let left = v - 0.5 * omega * self.wheel_base;
+        let right = v + 0.5 * omega * self.wheel_base;
+        let peak = left.abs().max(right.abs());
+        let s = if peak > self.max_wheel_speed {
+            self.max_wheel_speed / peak
+        } else {
+            1.0
+        };
+        (v * s, omega * s)
+    }
+
+    /// Advances by `dt` with the wheel-limited command.
+    pub fn step(&mut self, v: f64, omega: f64, dt: f64) -> Result<()> {
+        for (name, val) in [("v", v), ("omega", omega)] {
+            if !val.is_finite() {
+                return Err(CoreError::invalid(
+                    name,
+                    format!("must be finite, got {val}"),
+                ));
+            }
+        }
+        let (v, omega) = self.limit(v, omega);
+        self.body.step(v, omega, dt)
+    }
+}
+
+/// The outcome of [`simulate`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct Run {
+    /// Poses (x, y, theta) from the start, one per step taken plus the start.
+    pub poses: Vec<[f64; 3]>,
+    /// Cross-track error reported by the tracker at each step.
+    pub cross_track: Vec<f64>,
+    /// Whether the goal was reached within `max_steps`.
+    pub done: bool,
+    /// Waypoints passed.
+    pub waypoints_reached: usize,
+}
+
+/// Closes the loop: `tracker` drives a unicycle (or a differential drive when `wheels` is
+/// `Some((wheel_base, max_wheel_speed))`) from `start` until done or `max_steps`.
+pub fn simulate(
+    tracker: &mut PathTracker,
+    start: [f64; 3],
+    dt: f64,
+    max_steps: usize,
+    wheels: Option<(f64, f64)>,
+) -> Result<Run> {
+    let mut body = match wheels {
+        Some((b, s)) => Robot::Diff(DifferentialDrive::new(start[0], start[1], start[2], b, s)?),
+        None => Robot::Uni(Unicycle::new(start[0], start[1], start[2])?),
+    };
+    if !(dt.is_finite() && dt > 0.0) {
+        return Err(CoreError::invalid("dt", format!("must be > 0, got {dt}")));
+    }
+    let mut run = Run {
+        poses: vec![start],
+        cross_track: Vec::new(),
+        done: false,
+        waypoints_reached: 0,
+    };
+    for _ in 0..max_steps {
+        let p = body.pose();
+        let (v, w) = tracker.step(p.x, p.y, p.theta, dt)?;
+        if tracker.done() {
+            break;
+        }
+        run.cross_track.push(tracker.cross_track_error());
+        body.step(v, w, dt)?;
+        let q = body.pose();
+        run.poses.push([q.x, q.y, q.theta]);
+    }
+    run.done = tracker.done();
+    run.waypoints_reached = tracker.waypoints_reached();
+    Ok(run)
+}
+
+enum Robot {
+    Uni(Unicycle),
+    Diff(DifferentialDrive),
+}
+
+impl Robot {
+    fn pose(&self) -> Unicycle {
+        match self {
+            Robot::Uni(u) => *u,
+            Robot::Diff(d) => d.body,
+        }
+    }
+    fn step(&mut self, v: f64, w: f64, dt: f64) -> Result<()> {
+        match self {
+            Robot::Uni(u) => u.step(v, w, dt),
+            Robot::Diff(d) => d.step(v, w, dt),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wrap_is_half_open() {
+        assert_eq!(wrap_angle(PI), PI);
+        assert_eq!(wrap_angle(-PI), PI);
+        assert!((wrap_angle(3.0 * PI / 2.0) + PI / 2.0).abs() < 1e-12);
+        assert!((wrap_angle(-7.0) - (-7.0 + 2.0 * PI)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn unicycle_arc_is_exact() {
+        // A full circle of radius 1 returns to the start.
+        let mut u = Unicycle::new(0.0, 0.0, 0.0).unwrap();
+        for _ in 0..100 {
+            u.step(1.0, 1.0, 2.0 * PI / 100.0).unwrap();
+        }
+        assert!(u.x.abs() < 1e-9 && u.y.abs() < 1e-9, "{u:?}");
+    }
+
+    #[test]
+    fn cross_track_sign_and_heading() {
+        let mut t = PathTracker::new(&[[10.0, 0.0]], TrackerGains::default()).unwrap();
+        t.step(0.0, 0.0, 0.0, 0.1).unwrap();
+        let (_, w) = t.step(1.0, 0.5, 0.0, 0.1).unwrap();
+        assert!((t.cross_track_error() - 0.5).abs() < 1e-12);
+        assert!(w < 0.0, "left of the path must turn right");
+        t.step(1.0, 0.0, 0.3, 0.1).unwrap();
+        assert!((t.heading_error() + 0.3).abs() < 1e-12);
+    }
+
+    #[test]
+    fn reaches_the_goal_of_a_zigzag() {
+        let wp = [[1.0, 0.0], [1.0, 1.0], [2.0, 1.0], [2.5, 0.2]];
+        let mut t = PathTracker::new(&wp, TrackerGains::default()).unwrap();
+        let run = simulate(&mut t, [0.0, 0.0, 0.8], 0.02, 5000, Some((0.3, 0.6))).unwrap();
+        assert!(run.done);
+        assert_eq!(run.waypoints_reached, 4);
+        let end = run.poses.last().unwrap();
+        assert!(((end[0] - 2.5).powi(2) + (end[1] - 0.2).powi(2)).sqrt() <= 0.05 + 0.02);
+    }
+
+    #[test]
+    fn bad_inputs_name_the_argument() {
+        let g = TrackerGains::default();
+        assert_eq!(PathTracker::new(&[], g).unwrap_err().arg(), "waypoints");
+        assert_eq!(
+            PathTracker::new(&[[f64::NAN, 0.0]], g).unwrap_err().arg(),
+            "waypoints"
+        );
+        let bad = TrackerGains { kp: -1.0, ..g };
+        assert_eq!(
+            PathTracker::new(&[[1.0, 0.0]], bad).unwrap_err().arg(),
+            "kp"
+        );
+        let mut t = PathTracker::new(&[[1.0, 0.0]], g).unwrap();
+        assert_eq!(t.step(0.0, 0.0, 0.0, 0.0).unwrap_err().arg(), "dt");
+        assert_eq!(t.step(f64::NAN, 0.0, 0.0, 0.1).unwrap_err().arg(), "x");
+        assert_eq!(
+            t.step(0.0, 0.0, f64::INFINITY, 0.1).unwrap_err().arg(),
+            "theta"
+        );
+    }
+}
