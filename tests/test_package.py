@@ -29,7 +29,9 @@ def test_import_pulls_in_no_heavy_module():
 def test_public_api():
     import select2plan
 
-    assert select2plan.__all__ == ["MemoryIndex", "__version__", "mmr"]
+    assert select2plan.__all__ == ["DifferentialDrive", "Keypoints", "MemoryIndex", "PathTracker",
+                                   "Unicycle", "__version__", "concentric_keypoints",
+                                   "floor_clearance", "mmr"]
     assert select2plan.__version__.count(".") == 2
 
 

@@ -105,7 +105,8 @@ def floor_clearance(floor_mask: npt.ArrayLike) -> _F32:
 class PathTracker:
     """Tracks the polyline from the robot's pose at the first step through ``waypoints`` with
     PD on the signed cross-track error plus a proportional heading term (Robinson et al.,
-    IROS 2023). Defaults are for floor metres and seconds."""
+    IROS 2023). Defaults are for floor metres and seconds; every keyword left as None takes
+    its tuned default (see ``.gains``)."""
 
     def __new__(
         cls,
@@ -119,6 +120,7 @@ class PathTracker:
         goal_tolerance: float | None = None,
         slow_radius: float | None = None,
         min_speed: float | None = None,
+        align_angle: float | None = None,
     ) -> PathTracker: ...
     def step(self, x: float, y: float, theta: float, dt: float) -> tuple[float, float]:
         """One control step from pose (x, y, theta) over ``dt``: returns (v, omega)."""

@@ -503,7 +503,8 @@ struct PyPathTracker {
 impl PyPathTracker {
     #[new]
     #[pyo3(signature = (waypoints, *, kp=None, kd=None, k_heading=None, v_max=None,
-                        omega_max=None, goal_tolerance=None, slow_radius=None, min_speed=None))]
+                        omega_max=None, goal_tolerance=None, slow_radius=None, min_speed=None,
+                        align_angle=None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         waypoints: &Bound<'_, PyAny>,
@@ -515,6 +516,7 @@ impl PyPathTracker {
         goal_tolerance: Option<f64>,
         slow_radius: Option<f64>,
         min_speed: Option<f64>,
+        align_angle: Option<f64>,
     ) -> PyResult<Self> {
         let d = TrackerGains::default();
         let gains = TrackerGains {
@@ -526,6 +528,7 @@ impl PyPathTracker {
             goal_tolerance: goal_tolerance.unwrap_or(d.goal_tolerance),
             slow_radius: slow_radius.unwrap_or(d.slow_radius),
             min_speed: min_speed.unwrap_or(d.min_speed),
+            align_angle: align_angle.unwrap_or(d.align_angle),
         };
         let wp = waypoints_of(waypoints)?;
         Ok(PyPathTracker {
@@ -619,6 +622,7 @@ impl PyPathTracker {
             ("goal_tolerance", g.goal_tolerance),
             ("slow_radius", g.slow_radius),
             ("min_speed", g.min_speed),
+            ("align_angle", g.align_angle),
         ] {
             d.set_item(k, v)?;
         }
