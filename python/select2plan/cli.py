@@ -31,6 +31,58 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _image_side(text: str) -> int:
+    """argparse type: an image width or height in pixels, 96..4096."""
+    value = int(text)
+    if not 96 <= value <= 4096:
+        raise argparse.ArgumentTypeError(f"must be in 96..4096 pixels, got {text}")
+    return value
+
+
+def _progress(done: int, total: int, label: str) -> None:
+    """A one-line progress bar on stderr (redrawn in place)."""
+    width = 30
+    filled = width * done // max(total, 1)
+    end = "\n" if done >= total else ""
+    print(f"\r{label} [{'#' * filled}{'.' * (width - filled)}] {done}/{total}", end=end,
+          file=sys.stderr, flush=True)
+
+
+def _synth_tpv(args: argparse.Namespace) -> int:
+    import time
+
+    from select2plan.envs import tpv_dataset, tpv_synth
+
+    total = args.rooms * args.cameras * args.frames
+    scenes = tpv_synth.generate_scenes(args.seed, args.rooms, args.cameras, width=args.width,
+                                       height=args.height)
+    meta = {"generator": {"command": "select2plan synth tpv", "seed": args.seed,
+                          "rooms": args.rooms, "cameras": args.cameras,
+                          "frames_per_camera": args.frames, "width": args.width,
+                          "height": args.height, "blocked_fraction": args.blocked_fraction},
+            "scenes": [sc.describe() for sc in scenes]}
+    start = time.perf_counter()
+    blocked, lengths = 0, []
+    with tpv_dataset.TPVDatasetWriter(args.out, overwrite=args.overwrite, meta=meta) as writer:
+        _progress(0, total, "synth tpv")
+        frames = tpv_synth.generate_frames(args.frames, args.seed, rooms=args.rooms,
+                                           cameras=args.cameras, width=args.width,
+                                           height=args.height,
+                                           blocked_fraction=args.blocked_fraction)
+        for i, frame in enumerate(frames, start=1):
+            writer.add_frame(frame)
+            gt = frame.ground_truth
+            assert gt is not None
+            blocked += gt.blocked
+            lengths.append(len(gt.labels))
+            _progress(i, total, "synth tpv")
+    print(f"wrote {total} frames ({args.rooms} rooms x {args.cameras} cameras x {args.frames} "
+          f"frames) to {args.out} in {time.perf_counter() - start:.1f} s: {blocked} with an "
+          f"obstacle between robot and goal, mean ground-truth length "
+          f"{sum(lengths) / len(lengths):.1f} labels")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (exposed for tests and docs)."""
     p = argparse.ArgumentParser(prog="select2plan", description=__doc__)
@@ -48,6 +100,29 @@ def build_parser() -> argparse.ArgumentParser:
                    help="MMR relevance weight in [0, 1] (default: 0.5)")
     d.add_argument("--seed", type=int, default=0)
     d.set_defaults(func=_demo)
+
+    s = sub.add_parser("synth", help="generate synthetic datasets")
+    ssub = s.add_subparsers(dest="synth_command", required=True)
+    t = ssub.add_parser("tpv", help="synthetic CCTV (TPV) rooms with a robot, a red goal and "
+                        "ground-truth keypoint paths, written as a TPV dataset "
+                        "(docs/tpv-dataset.md)")
+    t.add_argument("--out", required=True, help="output folder (must be empty or absent)")
+    t.add_argument("--frames", type=_positive_int, default=10,
+                   help="frames per camera (default: 10)")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--rooms", type=_positive_int, default=2, help="rooms (default: 2)")
+    t.add_argument("--cameras", type=_positive_int, default=2,
+                   help="camera placements per room (default: 2)")
+    t.add_argument("--width", type=_image_side, default=640,
+                   help="image width in pixels (default: 640)")
+    t.add_argument("--height", type=_image_side, default=480,
+                   help="image height in pixels (default: 480)")
+    t.add_argument("--blocked-fraction", type=_unit_interval, default=0.5,
+                   help="share of frames with an obstacle between robot and goal "
+                   "(default: 0.5)")
+    t.add_argument("--overwrite", action="store_true",
+                   help="replace a dataset already in --out")
+    t.set_defaults(func=_synth_tpv)
     return p
 
 

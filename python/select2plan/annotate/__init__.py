@@ -1,0 +1,15 @@
+"""Annotators: draw the numbered candidate actions on a frame and keep the label -> pixel maps.
+
+TPV (third-person, CCTV): :func:`annotate_tpv` writes "0" on the robot and the numbered floor
+keypoints around it, optionally cropped to the labels and the goal.
+"""
+
+from select2plan.annotate.tpv import (
+    LabelStyle,
+    TPVAnnotation,
+    annotate_tpv,
+    default_font_scale,
+    draw_label,
+)
+
+__all__ = ["LabelStyle", "TPVAnnotation", "annotate_tpv", "default_font_scale", "draw_label"]

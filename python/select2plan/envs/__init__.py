@@ -1,0 +1,57 @@
+"""Environments: the synthetic TPV (CCTV) world and the TPV dataset format.
+
+Names are imported lazily (``select2plan.envs.TPVScene`` loads ``tpv_synth`` on first use), so
+that adapters with heavy optional dependencies can live next to them without slowing imports.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_LAZY = {
+    # synthetic world
+    "ROBOT_MARKER_DICT": "tpv_synth",
+    "ROBOT_MARKER_ID": "tpv_synth",
+    "Cuboid": "tpv_synth",
+    "Materials": "tpv_synth",
+    "apply_homography": "tpv_synth",
+    "sample_frame": "tpv_synth",
+    "GoalState": "tpv_synth",
+    "GroundTruth": "tpv_synth",
+    "Obstacle": "tpv_synth",
+    "PinholeCamera": "tpv_synth",
+    "RobotPose": "tpv_synth",
+    "RobotState": "tpv_synth",
+    "TPVFrame": "tpv_synth",
+    "TPVScene": "tpv_synth",
+    "generate_frames": "tpv_synth",
+    "generate_scene": "tpv_synth",
+    "generate_scenes": "tpv_synth",
+    "plan_keypoint_path": "tpv_synth",
+    # dataset format
+    "FORMAT_NAME": "tpv_dataset",
+    "FORMAT_VERSION": "tpv_dataset",
+    "KeypointParams": "tpv_dataset",
+    "TPVDataset": "tpv_dataset",
+    "TPVDatasetError": "tpv_dataset",
+    "TPVDatasetWriter": "tpv_dataset",
+    "TPVGoal": "tpv_dataset",
+    "TPVRobot": "tpv_dataset",
+    "TPVRecord": "tpv_dataset",
+    "load_tpv_dataset": "tpv_dataset",
+    "write_tpv_dataset": "tpv_dataset",
+}
+
+__all__ = sorted(_LAZY)
+
+
+def __getattr__(name: str) -> Any:
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'select2plan.envs' has no attribute {name!r}")
+    return getattr(importlib.import_module(f"select2plan.envs.{module}"), name)
+
+
+def __dir__() -> list[str]:
+    return __all__

@@ -1,0 +1,54 @@
+"""Perception for the TPV setting: where the robot is, where the floor is, where the goal is.
+
+- robot position: :class:`ArucoLocator` (OpenCV, no weights: the offline default) or
+  :class:`YoloLocator` (ultralytics, weights by path), both returning a :class:`RobotPose`;
+- floor mask (True = floor): :func:`floor_mask_from_file`, :func:`grabcut_floor_mask` seeded by
+  the robot, or :class:`SamFloorMask` (Segment Anything, computed once per camera and cached);
+- goal: :func:`draw_goal` and :func:`detect_red_goal` for the paper's red circle.
+
+Importing this package imports no OpenCV, torch, ultralytics or segment-anything: each is
+imported when first needed, with an install hint when missing.
+"""
+
+from select2plan.perception._common import (
+    FloorMaskError,
+    GoalNotFound,
+    MaskFileNotFound,
+    PerceptionError,
+    RobotLocator,
+    RobotNotFound,
+    RobotPose,
+)
+from select2plan.perception.aruco import ArucoLocator, marker_pose
+from select2plan.perception.floor import (
+    check_floor_mask,
+    floor_mask_from_file,
+    grabcut_floor_mask,
+    save_floor_mask,
+)
+from select2plan.perception.goal import detect_red_goal, draw_goal, red_mask
+from select2plan.perception.sam import SamFloorMask, select_best_mask
+from select2plan.perception.yolo import YoloLocator, pose_from_boxes
+
+__all__ = [
+    "ArucoLocator",
+    "FloorMaskError",
+    "GoalNotFound",
+    "MaskFileNotFound",
+    "PerceptionError",
+    "RobotLocator",
+    "RobotNotFound",
+    "RobotPose",
+    "SamFloorMask",
+    "YoloLocator",
+    "check_floor_mask",
+    "detect_red_goal",
+    "draw_goal",
+    "floor_mask_from_file",
+    "grabcut_floor_mask",
+    "marker_pose",
+    "pose_from_boxes",
+    "red_mask",
+    "save_floor_mask",
+    "select_best_mask",
+]

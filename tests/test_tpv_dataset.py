@@ -1,0 +1,305 @@
+"""The TPV dataset format: writer, validating loader, error messages, the `synth tpv` CLI."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+
+from select2plan import cli
+from select2plan.envs import tpv_dataset as td
+from select2plan.envs import tpv_synth as ts
+
+
+@pytest.fixture(scope="module")
+def frames():
+    """4 small frames: 1 room x 2 cameras x 2 frames."""
+    return list(ts.generate_frames(2, 11, rooms=1, cameras=2, width=320, height=240))
+
+
+@pytest.fixture(scope="module")
+def dataset_dir(frames, tmp_path_factory):
+    out = tmp_path_factory.mktemp("tpv") / "ds"
+    td.write_tpv_dataset(out, frames, meta={"note": "test"})
+    return out
+
+
+@pytest.fixture
+def copy(dataset_dir, tmp_path):
+    """A fresh copy of the valid dataset to corrupt."""
+    dst = tmp_path / "ds"
+    shutil.copytree(dataset_dir, dst)
+    return dst
+
+
+def read_records(root):
+    return [json.loads(line) for line in (root / "records.jsonl").read_text().splitlines()]
+
+
+def write_records(root, records):
+    (root / "records.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+
+
+def test_write_load_round_trip(frames, dataset_dir):
+    ds = td.load_tpv_dataset(dataset_dir)
+    assert len(ds) == 4 and ds.version == td.FORMAT_VERSION and ds.meta["note"] == "test"
+    meta = json.loads((dataset_dir / "dataset.json").read_text())
+    assert meta["format"] == "select2plan-tpv" and meta["records"] == "records.jsonl"
+    # one floor mask (and one obstacle mask) per camera, shared by its frames
+    assert len(list((dataset_dir / "masks").iterdir())) == 4
+    for fr, rec in zip(frames, ds, strict=True):
+        assert rec.id == fr.frame_id and ds[rec.id] is rec and ds.index(rec.id) >= 0
+        assert np.array_equal(ds.image(rec), fr.image)  # PNG is lossless
+        assert np.array_equal(ds.floor_mask(rec.id), fr.floor_mask)
+        assert np.array_equal(ds.obstacle_mask(rec), fr.obstacle_mask)
+        assert rec.ground_truth == fr.ground_truth.labels
+        assert rec.dangerous == fr.ground_truth.dangerous
+        assert rec.keypoint_params == fr.keypoint_params
+        assert np.array_equal(rec.keypoints.labels, fr.keypoints.labels)
+        assert np.allclose(rec.keypoints.xy, fr.keypoints.xy, atol=1e-3)
+        assert (rec.robot.x, rec.robot.y) == pytest.approx((fr.robot.x, fr.robot.y))
+        assert rec.robot.heading == pytest.approx(fr.robot.heading, abs=1e-6)
+        assert (rec.goal.x, rec.goal.y) == pytest.approx((fr.goal.x, fr.goal.y), abs=1e-3)
+        assert np.allclose(rec.homography, fr.image_to_floor)
+        assert (rec.room, rec.camera, rec.source) == (fr.room, fr.camera, "robot")
+        assert rec.image_size == (320, 240)
+        assert rec.floor["robot"]["x"] == pytest.approx(fr.robot.floor.x, abs=1e-6)
+        # the stored record survives a to_json/parse round trip
+        again = td.parse_record(rec.to_json())
+        assert again.to_json() == rec.to_json()
+    cams = {r.camera for r in ds}
+    assert len(cams) == 2
+    cam = sorted(cams)[0]
+    assert [r.camera for r in ds.select(camera=cam)] == [cam, cam]
+    assert ds.select(source="human") == [] and len(ds.select(exclude_room=ds[0].room)) == 0
+    with pytest.raises(KeyError, match="nope"):
+        ds.index("nope")
+
+
+def test_regenerating_gives_identical_files(frames, dataset_dir, tmp_path):
+    again = list(ts.generate_frames(2, 11, rooms=1, cameras=2, width=320, height=240))
+    td.write_tpv_dataset(tmp_path / "b", again, meta={"note": "test"})
+    for p in sorted(dataset_dir.rglob("*")):
+        if p.is_file():
+            assert p.read_bytes() == (tmp_path / "b" / p.relative_to(dataset_dir)).read_bytes()
+
+
+def test_keypoints_are_computed_on_load_when_only_parameters_are_given(tmp_path, frames):
+    fr = frames[0]
+    params = td.KeypointParams(ring_spacing=30.0, clearance=3.0)
+    kps = params.compute(fr.floor_mask, (fr.robot.x, fr.robot.y))
+    with td.TPVDatasetWriter(tmp_path / "u") as w:
+        w.add(id="user-0", image=fr.image, floor_mask=fr.floor_mask,
+              robot=(fr.robot.x, fr.robot.y, None), goal=(fr.goal.x, fr.goal.y, 6.0),
+              keypoint_params=params.to_json(), ground_truth=[int(kps.labels[0])],
+              room="lab", camera="cctv-1", source="human", episode="walk-3", step=4)
+    rec = json.loads((tmp_path / "u" / "records.jsonl").read_text())
+    assert rec["keypoints"] is None
+    ds = td.load_tpv_dataset(tmp_path / "u" / "dataset.json")
+    got = ds[0].keypoints
+    assert np.array_equal(got.labels, kps.labels) and np.allclose(got.xy, kps.xy)
+    assert ds[0].robot.heading is None and ds[0].source == "human" and ds[0].step == 4
+    # a ground-truth label that the computed keypoints do not have is caught on load
+    rec["ground_truth"] = [int(kps.labels.max()) + 1]
+    write_records(tmp_path / "u", [rec])
+    with pytest.raises(td.TPVDatasetError) as e:
+        td.load_tpv_dataset(tmp_path / "u")
+    assert (e.value.record_id, e.value.field) == ("user-0", "ground_truth")
+
+
+def test_inline_records_and_jpeg_frames(tmp_path, frames):
+    fr = frames[1]
+    root = tmp_path / "inline"
+    (root / "img").mkdir(parents=True)
+    cv2.imwrite(str(root / "img" / "a.jpg"), fr.image)
+    cv2.imwrite(str(root / "img" / "floor.png"), fr.floor_mask.astype(np.uint8) * 255)
+    assert td.image_size(root / "img" / "a.jpg") == (320, 240)
+    assert td.image_size(root / "img" / "floor.png") == (320, 240)
+    rec = {"id": "a", "frame": "img/a.jpg", "floor_mask": "img/floor.png",
+           "robot": {"x": fr.robot.x, "y": fr.robot.y, "heading": None},
+           "goal": {"x": fr.goal.x, "y": fr.goal.y, "radius": fr.goal.radius},
+           "keypoint_params": {"ring_spacing": 30}, "ground_truth": [], "room": "r",
+           "camera": "c", "source": "online"}
+    (root / "dataset.json").write_text(json.dumps(
+        {"format": "select2plan-tpv", "version": 1, "records": [rec]}))
+    ds = td.load_tpv_dataset(root)
+    assert len(ds) == 1 and len(ds[0].keypoints) > 0 and ds.image(0).shape == (240, 320, 3)
+    assert ds.obstacle_mask(0) is None
+
+
+def _set(path, value):
+    def change(rec):
+        obj = rec
+        for key in path[:-1]:
+            obj = obj[key]
+        obj[path[-1]] = value
+    return change
+
+
+def _drop(key):
+    def change(rec):
+        del rec[key]
+    return change
+
+
+RECORD_CORRUPTIONS = {
+    "unknown ground-truth label": (_set(["ground_truth"], [1, 99999]), "ground_truth"),
+    "robot label in ground truth": (_set(["ground_truth"], [0]), "ground_truth"),
+    "bad source": (_set(["source"], "robott"), "source"),
+    "unknown dangerous label": (_set(["dangerous"], [99999]), "dangerous"),
+    "missing room": (_drop("room"), "room"),
+    "robot x not a number": (_set(["robot", "x"], "12"), "robot.x"),
+    "robot outside the frame": (_set(["robot", "x"], 5000.0), "robot"),
+    "goal radius negative": (_set(["goal", "radius"], -1), "goal.radius"),
+    "ring spacing zero": (_set(["keypoint_params", "ring_spacing"], 0), "keypoint_params"
+                          ".ring_spacing"),
+    "keypoints not centred on the robot": (_set(["keypoints", "center"], [1.0, 1.0]),
+                                           "keypoints.center"),
+    "keypoints malformed": (_set(["keypoints", "xy"], "x"), "keypoints"),
+    "homography not 3x3": (_set(["homography"], [[1, 0], [0, 1]]), "homography"),
+    "unknown field": (_set(["colour"], "red"), "colour"),
+    "negative step": (_set(["step"], -1), "step"),
+    "image size lies": (_set(["image_size"], [640, 480]), "image_size"),
+    "missing frame file": (_set(["frame"], "frames/missing.png"), "frame"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(RECORD_CORRUPTIONS))
+def test_loader_names_record_and_field(copy, case):
+    change, field = RECORD_CORRUPTIONS[case]
+    recs = read_records(copy)
+    change(recs[2])
+    write_records(copy, recs)
+    with pytest.raises(td.TPVDatasetError) as e:
+        td.load_tpv_dataset(copy)
+    err = e.value
+    assert isinstance(err, ValueError)
+    assert (err.record_id, err.field) == (recs[2]["id"], field), str(err)
+    assert recs[2]["id"] in str(err) and f"'{field}'" in str(err)
+    assert "records.jsonl:3" in str(err)
+
+
+def test_ground_truth_label_marked_dangerous_is_refused(copy):
+    recs = read_records(copy)
+    recs[1]["dangerous"] = [*recs[1]["dangerous"], recs[1]["ground_truth"][0]]
+    write_records(copy, recs)
+    with pytest.raises(td.TPVDatasetError, match="also marked dangerous") as e:
+        td.load_tpv_dataset(copy)
+    assert (e.value.record_id, e.value.field) == (recs[1]["id"], "ground_truth")
+
+
+def test_missing_mask_file_and_wrong_mask_shape(copy):
+    recs = read_records(copy)
+    mask = copy / recs[0]["floor_mask"]
+    cv2.imwrite(str(mask), np.zeros((100, 120), np.uint8))
+    with pytest.raises(td.TPVDatasetError, match="120x100 but the frame is 320x240") as e:
+        td.load_tpv_dataset(copy)
+    assert (e.value.record_id, e.value.field) == (recs[0]["id"], "floor_mask")
+    mask.unlink()
+    with pytest.raises(td.TPVDatasetError, match="does not exist") as e:
+        td.load_tpv_dataset(copy)
+    assert (e.value.record_id, e.value.field) == (recs[0]["id"], "floor_mask")
+
+
+def test_duplicate_id_and_bad_json_line(copy):
+    recs = read_records(copy)
+    recs[3]["id"] = recs[0]["id"]
+    write_records(copy, recs)
+    with pytest.raises(td.TPVDatasetError, match="earlier record") as e:
+        td.load_tpv_dataset(copy)
+    assert (e.value.record_id, e.value.field) == (recs[0]["id"], "id")
+    (copy / "records.jsonl").write_text((copy / "records.jsonl").read_text() + "{oops\n")
+    with pytest.raises(td.TPVDatasetError, match=r"records.jsonl:5: is not valid JSON"):
+        td.load_tpv_dataset(copy)
+
+
+@pytest.mark.parametrize(("change", "field", "match"), [
+    ({"version": 2}, "version", "2 is not supported"),
+    ({"version": "1"}, "version", "must be an integer"),
+    ({"format": "coco"}, "format", "expected 'select2plan-tpv'"),
+    ({"records": 3}, "records", "list of records"),
+    ({"records": "nope.jsonl"}, "records", "does not exist"),
+    ({"count": 7}, "count", "says 7 but there are 4"),
+])
+def test_dataset_level_errors(copy, change, field, match):
+    meta = json.loads((copy / "dataset.json").read_text()) | change
+    (copy / "dataset.json").write_text(json.dumps(meta))
+    with pytest.raises(td.TPVDatasetError, match=match) as e:
+        td.load_tpv_dataset(copy)
+    assert e.value.record_id is None and e.value.field == field
+    assert f"'{field}'" in str(e.value)
+
+
+def test_missing_dataset_json(tmp_path):
+    with pytest.raises(td.TPVDatasetError, match="not found"):
+        td.load_tpv_dataset(tmp_path)
+
+
+def test_writer_refuses_bad_input_and_non_empty_folders(tmp_path, frames):
+    fr = frames[0]
+    (tmp_path / "busy").mkdir()
+    (tmp_path / "busy" / "notes.txt").write_text("mine")
+    with pytest.raises(ValueError, match="is not empty"):
+        td.TPVDatasetWriter(tmp_path / "busy")
+    td.write_tpv_dataset(tmp_path / "busy", frames[:1], overwrite=True)
+    assert (tmp_path / "busy" / "notes.txt").read_text() == "mine"  # only dataset files go
+    assert len(td.load_tpv_dataset(tmp_path / "busy")) == 1
+    args = dict(image=fr.image, robot=(fr.robot.x, fr.robot.y, None),
+                goal=(fr.goal.x, fr.goal.y, 5.0), keypoint_params={"ring_spacing": 40},
+                ground_truth=[], room="r", camera="c")
+    with td.TPVDatasetWriter(tmp_path / "w") as w:
+        with pytest.raises(td.TPVDatasetError) as e:
+            w.add(id="x", floor_mask=np.zeros((10, 10), bool), **args)
+        assert (e.value.record_id, e.value.field) == ("x", "floor_mask")
+        with pytest.raises(td.TPVDatasetError) as e:
+            w.add(id="y", floor_mask=fr.floor_mask, **args | {"source": "tv"})
+        assert (e.value.record_id, e.value.field) == ("y", "source")
+        with pytest.raises(td.TPVDatasetError) as e:
+            w.add(id="z", floor_mask=fr.floor_mask, keypoints=fr.keypoints,
+                  **args | {"ground_truth": [99999],
+                            "robot": (fr.robot.x, fr.robot.y, None)})
+        assert (e.value.record_id, e.value.field) == ("z", "ground_truth")
+        w.add(id="ok", floor_mask=fr.floor_mask, **args)
+        with pytest.raises(td.TPVDatasetError, match="earlier"):
+            w.add(id="ok", floor_mask=fr.floor_mask, **args)
+    assert len(td.load_tpv_dataset(tmp_path / "w")) == 1
+
+
+def test_cli_synth_tpv_writes_a_loadable_dataset(tmp_path, capsys):
+    out = tmp_path / "cli"
+    argv = ["synth", "tpv", "--frames", "1", "--seed", "3", "--out", str(out), "--rooms", "1",
+            "--cameras", "2", "--width", "160", "--height", "120"]
+    assert cli.main(argv) == 0
+    io = capsys.readouterr()
+    assert "wrote 2 frames (1 rooms x 2 cameras x 1 frames)" in io.out
+    assert "2/2" in io.err and "#" in io.err
+    ds = td.load_tpv_dataset(out)
+    assert len(ds) == 2 and ds[0].image_size == (160, 120)
+    assert ds.meta["generator"]["seed"] == 3 and len(ds.meta["scenes"]) == 2
+    first = (out / ds[0].frame).read_bytes()
+    assert cli.main(argv) == 2  # refuses a non-empty folder
+    assert "is not empty" in capsys.readouterr().err
+    assert cli.main([*argv, "--overwrite"]) == 0
+    assert (out / ds[0].frame).read_bytes() == first
+
+
+@pytest.mark.parametrize("bad", [
+    ["--frames", "0"], ["--frames", "x"], ["--rooms", "-1"], ["--cameras", "0"],
+    ["--width", "10"], ["--height", "99999"], ["--blocked-fraction", "2"], ["--seed", "1.5"],
+])
+def test_cli_synth_tpv_refuses_bad_arguments(tmp_path, bad, capsys):
+    with pytest.raises(SystemExit) as e:
+        cli.main(["synth", "tpv", "--out", str(tmp_path / "x"), *bad])
+    assert e.value.code == 2
+    assert "error" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
+
+
+def test_cli_synth_needs_a_target_and_an_out(tmp_path):
+    for argv in (["synth"], ["synth", "tpv"], ["synth", "fpv", "--out", str(tmp_path)]):
+        with pytest.raises(SystemExit) as e:
+            cli.main(argv)
+        assert e.value.code == 2
