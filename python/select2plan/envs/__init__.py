@@ -29,6 +29,12 @@ _LAZY = {
     "generate_scene": "tpv_synth",
     "generate_scenes": "tpv_synth",
     "plan_keypoint_path": "tpv_synth",
+    # closed loop
+    "ClosedLoopRun": "tpv_closed_loop",
+    "PlanStep": "tpv_closed_loop",
+    "draw_closed_loop": "tpv_closed_loop",
+    "oracle_planner": "tpv_closed_loop",
+    "run_closed_loop": "tpv_closed_loop",
     # dataset format
     "FORMAT_NAME": "tpv_dataset",
     "FORMAT_VERSION": "tpv_dataset",
