@@ -142,3 +142,18 @@ def test_bad_arguments(world):
         oracle_planner(0)
     with pytest.raises(ValueError, match="^wheel_base:"):
         run_closed_loop(scene, start, goal, wheel_base=0.3)
+
+
+def test_cli_sim_tpv(tmp_path):
+    import json
+
+    from select2plan.cli import main
+
+    assert main(["sim", "tpv", "--out", str(tmp_path), "--seed", "1", "--frame", "1"]) == 0
+    run = json.loads((tmp_path / "run.json").read_text())
+    assert run["plans"] and not run["collided"]
+    assert (tmp_path / "run.png").stat().st_size > 10_000
+    for bad in (["--frame", "-1"], ["--dt", "0"], ["--replan-after", "0"]):
+        with pytest.raises(SystemExit) as e:
+            main(["sim", "tpv", "--out", str(tmp_path), *bad])
+        assert e.value.code == 2

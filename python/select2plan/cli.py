@@ -83,6 +83,52 @@ def _synth_tpv(args: argparse.Namespace) -> int:
     return 0
 
 
+def _sim_tpv(args: argparse.Namespace) -> int:
+    import json
+
+    import cv2
+
+    from select2plan.envs import (
+        draw_closed_loop,
+        generate_frames,
+        generate_scene,
+        oracle_planner,
+        run_closed_loop,
+    )
+
+    frame = list(generate_frames(args.frame + 1, args.seed, rooms=1, cameras=1))[-1]
+    scene = generate_scene(args.seed, 0, 0)
+    print("closed loop with the synthetic world's ground-truth planner (an oracle, no VLM)")
+    run = run_closed_loop(scene, frame.robot.floor, (frame.goal.floor_x, frame.goal.floor_y),
+                          oracle_planner(args.horizon), replan_after=args.replan_after,
+                          dt=args.dt)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(out / "run.png"), draw_closed_loop(scene, run))
+    (out / "run.json").write_text(json.dumps(run.to_json(), indent=1))
+    status = "reached the goal" if run.reached else run.stop_reason
+    print(f"{status}: {len(run.plans)} plans, {run.time_s:.1f} s, {run.path_length:.2f} m, "
+          f"{run.goal_distance:.2f} m from the goal; wrote {out / 'run.png'}, "
+          f"{out / 'run.json'}")
+    return 0
+
+
+def _nonnegative_int(text: str) -> int:
+    """argparse type: an int >= 0."""
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be at least 0, got {text}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    """argparse type: a finite float > 0."""
+    value = float(text)
+    if not (value > 0 and value != float("inf")):
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (exposed for tests and docs)."""
     p = argparse.ArgumentParser(prog="select2plan", description=__doc__)
@@ -123,6 +169,20 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--overwrite", action="store_true",
                    help="replace a dataset already in --out")
     t.set_defaults(func=_synth_tpv)
+
+    m = sub.add_parser("sim", help="closed-loop simulations")
+    msub = m.add_subparsers(dest="sim_command", required=True)
+    c = msub.add_parser("tpv", help="track the synthetic world's ground-truth plan in closed "
+                        "loop (oracle planner, no VLM) and draw the run")
+    c.add_argument("--out", default="sim-out", help="output folder (default: sim-out)")
+    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--frame", type=_nonnegative_int, default=0, help="which sampled start/goal (default: 0)")
+    c.add_argument("--replan-after", type=_positive_int, default=2,
+                   help="re-plan after this many tracked points (default: 2, as the paper)")
+    c.add_argument("--horizon", type=_positive_int, default=4,
+                   help="labels per plan (default: 4)")
+    c.add_argument("--dt", type=_positive_float, default=0.05, help="control period, s")
+    c.set_defaults(func=_sim_tpv)
     return p
 
 
