@@ -423,16 +423,9 @@ impl DifferentialDrive {
         (v * s, omega * s)
     }
 
-    /// Advances by `dt` with the wheel-limited command.
+    /// Advances by `dt` with the wheel-limited command (a non-finite command stays non-finite
+    /// through the limit and is refused by the body, naming `v` or `omega`).
     pub fn step(&mut self, v: f64, omega: f64, dt: f64) -> Result<()> {
-        for (name, val) in [("v", v), ("omega", omega)] {
-            if !val.is_finite() {
-                return Err(CoreError::invalid(
-                    name,
-                    format!("must be finite, got {val}"),
-                ));
-            }
-        }
         let (v, omega) = self.limit(v, omega);
         self.body.step(v, omega, dt)
     }

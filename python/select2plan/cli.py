@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 
@@ -23,20 +24,22 @@ def _unit_interval(text: str) -> float:
     return value
 
 
-def _positive_int(text: str) -> int:
-    """argparse type: an int >= 1."""
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {text}")
-    return value
+def _int_in(lo: int, hi: int | None = None) -> Callable[[str], int]:
+    """argparse type: an int in [lo, hi] (no upper bound when hi is None)."""
+
+    def parse(text: str) -> int:
+        value = int(text)
+        if value < lo or (hi is not None and value > hi):
+            span = f"at least {lo}" if hi is None else f"in {lo}..{hi}"
+            raise argparse.ArgumentTypeError(f"must be {span}, got {text}")
+        return value
+
+    return parse
 
 
-def _image_side(text: str) -> int:
-    """argparse type: an image width or height in pixels, 96..4096."""
-    value = int(text)
-    if not 96 <= value <= 4096:
-        raise argparse.ArgumentTypeError(f"must be in 96..4096 pixels, got {text}")
-    return value
+_positive_int = _int_in(1)
+_nonnegative_int = _int_in(0)
+_image_side = _int_in(96, 4096)
 
 
 def _progress(done: int, total: int, label: str) -> None:
@@ -113,14 +116,6 @@ def _sim_tpv(args: argparse.Namespace) -> int:
     return 0
 
 
-def _nonnegative_int(text: str) -> int:
-    """argparse type: an int >= 0."""
-    value = int(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be at least 0, got {text}")
-    return value
-
-
 def _positive_float(text: str) -> float:
     """argparse type: a finite float > 0."""
     value = float(text)
@@ -176,7 +171,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "loop (oracle planner, no VLM) and draw the run")
     c.add_argument("--out", default="sim-out", help="output folder (default: sim-out)")
     c.add_argument("--seed", type=int, default=0)
-    c.add_argument("--frame", type=_nonnegative_int, default=0, help="which sampled start/goal (default: 0)")
+    c.add_argument("--frame", type=_nonnegative_int, default=0,
+                   help="which sampled start/goal (default: 0)")
     c.add_argument("--replan-after", type=_positive_int, default=2,
                    help="re-plan after this many tracked points (default: 2, as the paper)")
     c.add_argument("--horizon", type=_positive_int, default=4,
