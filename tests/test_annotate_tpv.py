@@ -252,3 +252,16 @@ def test_bad_arguments():
         annotate_tpv(img, kp, label_anchor="left")
     with pytest.raises(ValueError, match="image_bgr"):
         annotate_tpv(np.zeros((10, 10)), kp)
+
+
+def test_absurd_sizes_are_value_errors():
+    img = frame(120, 160)
+    kp = concentric_keypoints(np.ones((120, 160), np.uint8), (80, 60), ring_spacing=25)
+    with pytest.raises(ValueError, match="font_scale"):
+        annotate_tpv(img, kp, font_scale=1e6)  # was a MemoryError (a TiB canvas)
+    with pytest.raises(ValueError, match="crop_margin"):
+        annotate_tpv(img, kp, crop=True, crop_margin=float("nan"))
+    with pytest.raises(ValueError, match="goal"):
+        annotate_tpv(img, kp, goal="12")  # a string is not an (x, y) pair
+    with pytest.raises(ValueError, match="xy"):
+        annotate_tpv(img, kp, goal=(1e12, 3.0))  # was a cv2.error

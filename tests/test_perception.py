@@ -544,3 +544,68 @@ def test_red_goal_errors():
         draw_goal(floor_image(), (5, 5), 0)
     with pytest.raises(ValueError, match="xy"):
         draw_goal(floor_image(), (5,), 3)
+
+
+# -- review fixes: bad input raises ValueError naming the argument, never cv2.error or NaN ------
+
+
+def test_points_refuse_strings():
+    img = floor_image(60, 80)
+    with pytest.raises(ValueError, match="xy"):
+        draw_goal(img, "12", 3.0)  # would iterate into (1.0, 2.0)
+    with pytest.raises(ValueError, match="robot_xy"):
+        grabcut_floor_mask(img, "40")
+
+
+def test_grabcut_without_background_is_a_value_error():
+    img = floor_image(60, 80)
+    with pytest.raises(ValueError, match="top_band"):
+        grabcut_floor_mask(img, (40, 30), top_band=0.0)
+    with pytest.raises(ValueError, match="top_band"):
+        grabcut_floor_mask(img[:2, :2], (0, 0))  # the 10% band rounds to no row
+    with pytest.raises(ValueError, match=r"foreground_points\[0\]"):
+        grabcut_floor_mask(img, (40, 30), foreground_points=[(1e15, 1e15)])
+    with pytest.raises(ValueError, match=r"background_points\[0\]"):
+        grabcut_floor_mask(img, (40, 30), background_points=[(-5, 3)])
+    with pytest.raises(ValueError, match="top_band"):  # clamped, not a C-int overflow
+        grabcut_floor_mask(img, (40, 30), seed_radius=1e12)  # the disc covers the image
+
+
+def test_draw_goal_far_away_is_a_value_error():
+    img = floor_image(60, 80)
+    with pytest.raises(ValueError, match="xy"):
+        draw_goal(img, (1e12, 10), 5)
+    with pytest.raises(ValueError, match="radius"):
+        draw_goal(img, (10, 10), 1e12)
+
+
+def test_save_floor_mask_refuses_lossy_and_unknown_formats(tmp_path):
+    m = np.zeros((40, 40), bool)
+    m[10:30, 10:30] = True
+    for name in ("m.jpg", "m.JPEG", "m.webp"):
+        with pytest.raises(FloorMaskError, match="lossy"):
+            save_floor_mask(m, tmp_path / name)
+    for name in ("m", "m.txt"):
+        with pytest.raises(FloorMaskError, match="unsupported"):
+            save_floor_mask(m, tmp_path / name)
+    assert list(tmp_path.iterdir()) == []
+    p = save_floor_mask(m, tmp_path / "m.bmp")
+    assert (floor_mask_from_file(p) == m).all()
+
+
+def test_check_floor_mask_refuses_nan_and_non_numeric():
+    with pytest.raises(FloorMaskError, match="NaN"):
+        check_floor_mask(np.full((3, 3), np.nan))
+    with pytest.raises(FloorMaskError, match="dtype"):
+        check_floor_mask(np.array([["a", "b"], ["c", ""]]))
+
+
+def test_pose_from_boxes_and_marker_pose_refuse_nan():
+    with pytest.raises(ValueError, match="confidences"):
+        pose_from_boxes([[0, 0, 1, 1]], [np.nan])
+    with pytest.raises(ValueError, match="conf"):
+        pose_from_boxes([[0, 0, 1, 1]], [0.5], conf=float("nan"))
+    with pytest.raises(ValueError, match="corners"):
+        marker_pose(np.full((4, 2), np.nan))
+    with pytest.raises(ValueError, match="corners"):
+        marker_pose(np.zeros((3, 2)))

@@ -303,3 +303,83 @@ def test_cli_synth_needs_a_target_and_an_out(tmp_path):
         with pytest.raises(SystemExit) as e:
             cli.main(argv)
         assert e.value.code == 2
+
+
+# -- review fixes: the writer never deletes user files, writes nothing for a bad record --------
+
+
+def _args(fr, **kw):
+    return dict(image=fr.image, floor_mask=fr.floor_mask, robot=(fr.robot.x, fr.robot.y, None),
+                goal=(fr.goal.x, fr.goal.y, 5.0), keypoint_params={"ring_spacing": 40},
+                ground_truth=[], room="r", camera="c") | kw
+
+
+def test_overwrite_keeps_a_users_own_frames_folder(tmp_path, frames):
+    root = tmp_path / "mine"
+    (root / "frames").mkdir(parents=True)
+    (root / "frames" / "raw-0001.png").write_bytes(b"precious")
+    with pytest.raises(ValueError, match="'frames'.*no select2plan-tpv dataset"):
+        td.write_tpv_dataset(root, frames[:1], overwrite=True)
+    assert (root / "frames" / "raw-0001.png").read_bytes() == b"precious"
+    # an interrupted write (records.jsonl, no dataset.json) may be overwritten
+    w = td.TPVDatasetWriter(tmp_path / "cut")
+    w.add(id="a", **_args(frames[0]))
+    w._records.close()
+    td.write_tpv_dataset(tmp_path / "cut", frames[:1], overwrite=True)
+    assert len(td.load_tpv_dataset(tmp_path / "cut")) == 1
+
+
+def test_file_names_are_unique_ignoring_case(tmp_path, frames):
+    with td.TPVDatasetWriter(tmp_path / "ds") as w:
+        a = w.add(id="Cam-1", **_args(frames[0]))
+        b = w.add(id="cam-1", **_args(frames[0]))
+    assert a.frame.lower() != b.frame.lower()  # distinct on macOS / Windows too
+    ds = td.load_tpv_dataset(tmp_path / "ds")
+    assert len(ds) == 2 and ds[0].frame != ds[1].frame
+
+
+def test_writer_checks_everything_before_writing(tmp_path, frames):
+    fr = frames[0]
+    root = tmp_path / "ds"
+    with td.TPVDatasetWriter(root) as w:
+        bad = [
+            ({"floor_mask": np.zeros(fr.floor_mask.shape, bool)}, "keypoint_params"),
+            ({"goal": (fr.goal.x, fr.goal.y)}, "goal"),
+            ({"robot": (1, 2, 3, 4)}, "robot"),
+            ({"ground_truth": "12"}, "ground_truth"),
+            ({"ground_truth": [1.5]}, "ground_truth"),
+            ({"ground_truth": [99999]}, "ground_truth"),  # checked without keypoints= too
+            ({"extra": {"a": object()}}, "extra"),
+            ({"extra": {"a": np.float32(1)}}, "extra"),
+            ({"homography": "abc"}, "homography"),
+            ({"image": str(tmp_path / "nope.png")}, "frame"),
+        ]
+        for i, (change, field) in enumerate(bad):
+            with pytest.raises(td.TPVDatasetError) as e:
+                w.add(id=f"bad{i}", **_args(fr, **change))
+            assert e.value.field == field, (change, e.value)
+        assert list((root / "frames").iterdir()) == []  # no orphan files
+        assert list((root / "masks").iterdir()) == []
+        w.add(id="ok", **_args(fr, step=np.int64(2)))
+    assert [r.id for r in td.load_tpv_dataset(root)] == ["ok"]
+    with pytest.raises(ValueError, match="meta"):
+        td.TPVDatasetWriter(tmp_path / "m", meta={"x": object()})
+    assert not (tmp_path / "m").exists()  # refused before creating anything
+
+
+def test_masks_with_small_or_16_bit_values_are_floor(tmp_path, frames):
+    fr = frames[0]
+    m16 = fr.floor_mask.astype(np.uint16)  # 1 = floor, a 16-bit PNG
+    cv2.imwrite(str(tmp_path / "m16.png"), m16)
+    colour = np.zeros((*fr.floor_mask.shape, 3), np.uint8)
+    colour[..., 2] = fr.floor_mask  # (0, 0, 1): grey value 0.3, rounded to 0 by a grey read
+    cv2.imwrite(str(tmp_path / "mc.png"), colour)
+    for name in ("m16.png", "mc.png"):
+        root = tmp_path / name.replace(".", "_")
+        with td.TPVDatasetWriter(root) as w:
+            w.add(id="a", **_args(fr, floor_mask=str(tmp_path / name)))
+        ds = td.load_tpv_dataset(root)
+        assert (ds.floor_mask(0) == fr.floor_mask).all()
+        want = td.KeypointParams(ring_spacing=40).compute(fr.floor_mask, (fr.robot.x,
+                                                                           fr.robot.y))
+        assert len(ds[0].keypoints) == len(want)

@@ -169,7 +169,8 @@ class TPVAnnotation:
 def _parse_goal(goal: Any, shape: tuple[int, int]) -> tuple[float, float, float] | None:
     if goal is None:
         return None
-    g = list(goal) if isinstance(goal, Sequence | np.ndarray) else None
+    g = (list(goal) if isinstance(goal, Sequence | np.ndarray)
+         and not isinstance(goal, str | bytes) else None)
     if g is None or len(g) not in (2, 3):
         raise ValueError(f"goal: expected (x, y) or (x, y, radius), got {goal!r}")
     x, y = as_point(g[:2], "goal")
@@ -214,12 +215,16 @@ def annotate_tpv(
         raise ValueError(f"label_anchor: expected 'above' or 'center', got {label_anchor!r}")
     h, w = src.shape[:2]
     base = default_font_scale(src.shape) if font_scale is None else float(font_scale)
-    if not (math.isfinite(base) and base > 0):
-        raise ValueError(f"font_scale: expected a positive number, got {font_scale}")
+    if not (math.isfinite(base) and 0 < base <= 100):  # a huge scale would allocate TiBs
+        raise ValueError(f"font_scale: expected a positive number up to 100, got {font_scale}")
     min_scale = min(float(min_font_scale), base)
     if not min_scale > 0:
         raise ValueError(f"min_font_scale: expected a positive number, got {min_font_scale}")
-    margin = (int(round(0.03 * max(h, w))) if crop_margin is None else int(crop_margin))
+    try:
+        margin = (int(round(0.03 * max(h, w))) if crop_margin is None else int(crop_margin))
+    except (TypeError, ValueError, OverflowError):
+        raise ValueError(f"crop_margin: expected a number of pixels, got {crop_margin!r}") \
+            from None
     if margin < 0:
         raise ValueError(f"crop_margin: expected >= 0 pixels, got {crop_margin}")
     g = _parse_goal(goal, (h, w))

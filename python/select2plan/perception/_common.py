@@ -96,6 +96,8 @@ def as_bgr_image(image: Any, name: str = "image_bgr") -> npt.NDArray[np.uint8]:
 
 def as_point(xy: Any, name: str) -> tuple[float, float]:
     """Check ``xy`` is a finite (x, y) pair; ValueError naming it."""
+    if isinstance(xy, str | bytes):  # "12" would otherwise iterate into (1.0, 2.0)
+        raise ValueError(f"{name}: expected an (x, y) pair of numbers, got {xy!r}")
     try:
         x, y = (float(v) for v in xy)
     except (TypeError, ValueError):

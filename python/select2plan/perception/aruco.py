@@ -25,7 +25,12 @@ def marker_pose(corners: npt.ArrayLike) -> tuple[float, float, float]:
     under perspective), the heading ``atan2(dy, dx)`` (y down) from the centre toward the
     midpoint of the top edge (corners 0 -> 1).
     """
-    c = np.asarray(corners, dtype=np.float64).reshape(4, 2)
+    c = np.asarray(corners, dtype=np.float64)
+    if c.size != 8:
+        raise ValueError(f"corners: expected 4 (x, y) corners, got shape {c.shape}")
+    c = c.reshape(4, 2)
+    if not np.isfinite(c).all():
+        raise ValueError("corners: must be finite")
     p, r = c[0], c[2] - c[0]
     q, s = c[1], c[3] - c[1]
     denom = r[0] * s[1] - r[1] * s[0]

@@ -23,6 +23,8 @@ from select2plan.perception._common import (
 )
 
 BoolMask = npt.NDArray[np.bool_]
+_LOSSY = (".jpg", ".jpeg", ".jpe", ".webp", ".jp2", ".avif", ".heic")
+_LOSSLESS = (".png", ".bmp", ".tif", ".tiff", ".pgm", ".pbm", ".ppm", ".pnm")
 
 
 def check_floor_mask(mask: npt.ArrayLike, shape: tuple[int, int] | None = None,
@@ -33,6 +35,10 @@ def check_floor_mask(mask: npt.ArrayLike, shape: tuple[int, int] | None = None,
         m = m[:, :, :3].any(axis=2) if m.shape[2] > 1 else m[:, :, 0]
     if m.ndim != 2:
         raise FloorMaskError(f"{name}: expected a 2-D mask, got shape {m.shape}")
+    if m.dtype.kind not in "biuf":
+        raise FloorMaskError(f"{name}: expected a bool or numeric mask, got dtype {m.dtype}")
+    if m.dtype.kind == "f" and not np.isfinite(m).all():
+        raise FloorMaskError(f"{name}: the mask contains NaN or inf")
     if shape is not None and tuple(m.shape) != tuple(shape[:2]):
         raise FloorMaskError(f"{name}: mask shape {m.shape} does not match the expected "
                              f"shape {tuple(shape[:2])}")
@@ -73,6 +79,13 @@ def save_floor_mask(mask: npt.ArrayLike, path: str | Path) -> Path:
     """
     m = check_floor_mask(mask)
     p = Path(path)
+    suffix = p.suffix.lower()
+    if suffix in _LOSSY:
+        raise FloorMaskError(f"path: {str(path)!r}: {suffix} is lossy and would change the "
+                             "mask; use .png or .npy")
+    if suffix != ".npy" and suffix not in _LOSSLESS:
+        raise FloorMaskError(f"path: {str(path)!r}: unsupported mask file type "
+                             f"{suffix or '(none)'}; use .png or .npy")
     p.parent.mkdir(parents=True, exist_ok=True)
     tmp = p.with_name(f".{p.name}.tmp{p.suffix}")
     if p.suffix.lower() == ".npy":
@@ -80,7 +93,14 @@ def save_floor_mask(mask: npt.ArrayLike, path: str | Path) -> Path:
             np.save(f, m)
     else:
         cv2 = cv2_module()
-        if not cv2.imwrite(str(tmp), m.astype(np.uint8) * 255):
+        try:
+            ok = cv2.imwrite(str(tmp), m.astype(np.uint8) * 255)
+        except cv2.error as e:
+            tmp.unlink(missing_ok=True)
+            raise FloorMaskError(f"path: OpenCV cannot write a mask to {str(path)!r} "
+                                 f"({e})") from None
+        if not ok:
+            tmp.unlink(missing_ok=True)
             raise FloorMaskError(f"path: OpenCV cannot write a mask to {str(path)!r}")
     tmp.replace(p)
     return p
@@ -123,7 +143,7 @@ def grabcut_floor_mask(
     r = max(3.0, 0.02 * min(h, w)) if seed_radius is None else float(seed_radius)
     if not (math.isfinite(r) and r > 0):
         raise ValueError(f"seed_radius: expected a positive number, got {seed_radius}")
-    ri = max(1, int(round(r)))
+    ri = max(1, int(round(min(r, float(h + w)))))  # a disc beyond h + w covers the image
 
     mask = np.full((h, w), cv2.GC_PR_FGD, np.uint8)
     band = int(round(float(top_band) * h))
@@ -133,11 +153,16 @@ def grabcut_floor_mask(
                          (foreground_points, cv2.GC_FGD, "foreground_points")):
         for i, pt in enumerate(pts):
             px, py = as_point(pt, f"{nm}[{i}]")
+            if not (0 <= px < w and 0 <= py < h):
+                raise ValueError(f"{nm}[{i}]: ({px}, {py}) is outside the {w}x{h} image")
             cv2.circle(mask, (int(round(px)), int(round(py))), ri, int(val), -1)
     cv2.circle(mask, (int(round(rx)), int(round(ry))), ri, int(cv2.GC_FGD), -1)
 
     bgd = np.zeros((1, 65), np.float64)
     fgd = np.zeros((1, 65), np.float64)
+    if not ((mask == cv2.GC_BGD) | (mask == cv2.GC_PR_BGD)).any():
+        raise ValueError("top_band: no pixel is background (GrabCut needs some): use a "
+                         "larger top_band or give background_points")
     cv2.setRNGSeed(0)  # GrabCut's GMM initialisation uses OpenCV's RNG: keep it deterministic
     cv2.grabCut(img, mask, None, bgd, fgd, int(iterations), cv2.GC_INIT_WITH_MASK)
     floor = (mask == cv2.GC_FGD) | (mask == cv2.GC_PR_FGD)

@@ -37,6 +37,11 @@ def draw_goal(
     if not (math.isfinite(r) and r > 0):
         raise ValueError(f"radius: expected a positive number, got {radius}")
     s = 1 << _SHIFT
+    lim = float(2**31 - 1) / s  # cv2.circle takes C ints of the 4-bit fixed-point values
+    if max(abs(x), abs(y)) > lim:
+        raise ValueError(f"xy: ({x}, {y}) is too far from the image to draw")
+    if r > lim:
+        raise ValueError(f"radius: {radius} is too large to draw")
     cv2.circle(out, (int(round(x * s)), int(round(y * s))), int(round(r * s)),
                tuple(int(c) for c in color), int(thickness), cv2.LINE_AA, _SHIFT)
     return out

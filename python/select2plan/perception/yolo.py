@@ -8,6 +8,7 @@ box centre.
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 from typing import Any, Literal
@@ -51,6 +52,10 @@ def pose_from_boxes(
     c = np.asarray(confidences, dtype=np.float64).reshape(-1)
     if len(c) != len(b):
         raise ValueError(f"confidences: {len(c)} values for {len(b)} boxes")
+    if not np.all(np.isfinite(c)):
+        raise ValueError("confidences: must be finite")
+    if not math.isfinite(float(conf)):
+        raise ValueError(f"conf: must be a finite number, got {conf}")
     keep = c >= conf
     if class_id is not None:
         if classes is None:
