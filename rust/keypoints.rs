@@ -398,7 +398,8 @@ pub fn concentric_keypoints(mask: &Mask<'_>, params: &RingParams) -> Result<Keyp
             format!("must be >= 0, got {clearance}"),
         ));
     }
-    let start_angle = finite("start_angle", params.start_angle)?;
+    // Reduced first, so that a huge start angle cannot make neighbours coincide in f64.
+    let start_angle = finite("start_angle", params.start_angle)?.rem_euclid(2.0 * PI);
     let max_radius = params
         .max_radius
         .map(|v| positive("max_radius", v))

@@ -251,12 +251,7 @@ impl PathTracker {
         let last = self.path.len() - 1;
         let goal = self.path[last];
         let d_goal = ((goal[0] - x).powi(2) + (goal[1] - y).powi(2)).sqrt();
-        if self.done || d_goal <= g.goal_tolerance {
-            self.done = true;
-            self.waypoints_reached = self.waypoints.len();
-            self.seg = last.saturating_sub(1);
-            self.cross_track_error = 0.0;
-            self.heading_error = 0.0;
+        if self.done {
             return Ok((0.0, 0.0));
         }
 
@@ -303,6 +298,15 @@ impl PathTracker {
             break;
         }
         let _ = along;
+        // Done only on the last segment: a path that passes near its own end earlier (a loop)
+        // is still driven through every waypoint.
+        if self.seg + 1 == last && d_goal <= g.goal_tolerance {
+            self.done = true;
+            self.waypoints_reached = self.waypoints.len();
+            self.cross_track_error = 0.0;
+            self.heading_error = 0.0;
+            return Ok((0.0, 0.0));
+        }
         let e_theta = wrap_angle(seg_heading - theta);
         let de = match (self.last_cte, switched) {
             (Some(prev), false) => (ct - prev) / dt,
@@ -411,7 +415,15 @@ impl DifferentialDrive {
     }
 
     /// The (v, omega) actually executed for a command, after the wheel limits.
-    pub fn limit(&self, v: f64, omega: f64) -> (f64, f64) {
+    pub fn limit(&self, v: f64, omega: f64) -> Result<(f64, f64)> {
+        for (name, val) in [("v", v), ("omega", omega)] {
+            if !val.is_finite() {
+                return Err(CoreError::invalid(
+                    name,
+                    format!("must be finite, got {val}"),
+                ));
+            }
+        }
         let left = v - 0.5 * omega * self.wheel_base;
         let right = v + 0.5 * omega * self.wheel_base;
         let peak = left.abs().max(right.abs());
@@ -420,13 +432,12 @@ impl DifferentialDrive {
         } else {
             1.0
         };
-        (v * s, omega * s)
+        Ok((v * s, omega * s))
     }
 
-    /// Advances by `dt` with the wheel-limited command (a non-finite command stays non-finite
-    /// through the limit and is refused by the body, naming `v` or `omega`).
+    /// Advances by `dt` with the wheel-limited command.
     pub fn step(&mut self, v: f64, omega: f64, dt: f64) -> Result<()> {
-        let (v, omega) = self.limit(v, omega);
+        let (v, omega) = self.limit(v, omega)?;
         self.body.step(v, omega, dt)
     }
 }
@@ -544,6 +555,19 @@ mod tests {
         assert_eq!(run.waypoints_reached, 4);
         let end = run.poses.last().unwrap();
         assert!(((end[0] - 2.5).powi(2) + (end[1] - 0.2).powi(2)).sqrt() <= 0.05 + 0.02);
+    }
+
+    #[test]
+    fn a_path_through_its_own_end_visits_every_waypoint() {
+        // Starts next to the goal: done only after driving out to (1, 0) and back.
+        let mut t = PathTracker::new(&[[1.0, 0.0], [0.0, 0.01]], TrackerGains::default()).unwrap();
+        let run = simulate(&mut t, [0.0, 0.0, 0.0], 0.02, 5000, None).unwrap();
+        assert!(run.done);
+        let far = run.poses.iter().map(|p| p[0]).fold(f64::MIN, f64::max);
+        assert!(far > 0.95, "turned back at x = {far}");
+        let mut t = PathTracker::new(&[[1.0, 0.0], [0.0, 0.0]], TrackerGains::default()).unwrap();
+        let run = simulate(&mut t, [-0.5, 0.0, 0.0], 0.02, 5000, None).unwrap();
+        assert!(run.done && run.poses.iter().any(|p| p[0] > 0.95));
     }
 
     #[test]

@@ -58,7 +58,7 @@ def oracle(mask, center, ring_spacing, point_spacing, clearance, start_angle, ma
         r = j * ring_spacing
         n = ring_count(r, point_spacing)
         for k in range(n):
-            a = start_angle + 2 * math.pi * k / n
+            a = start_angle % (2 * math.pi) + 2 * math.pi * k / n
             x, y = cx + r * math.cos(a), cy + r * math.sin(a)
             col, row = math.floor(x + 0.5), math.floor(y + 0.5)
             if not (0 <= col < w and 0 <= row < h) or not mask[row, col]:
@@ -153,6 +153,14 @@ def test_full_hd_mask_with_clearance():
     assert len(kp) > 50
     check_invariants(kp, mask, 60, 60, 20)
     assert len(kp) == len(oracle(mask, (float(col), float(row)), 60, 60, 20, 0.0))
+
+
+def test_huge_start_angle_keeps_points_distinct():
+    m = np.ones((200, 200), bool)
+    big = concentric_keypoints(m, (100, 100), ring_spacing=20, start_angle=1e20)
+    ref = concentric_keypoints(m, (100, 100), ring_spacing=20, start_angle=1e20 % (2 * math.pi))
+    np.testing.assert_allclose(big.xy, ref.xy, atol=1e-3)
+    check_invariants(big, m, 20, 20, 0.0)
 
 
 def test_max_radius_and_default_point_spacing():

@@ -219,6 +219,8 @@ BAD_TRACKER = [
     (lambda: Unicycle().step(float("nan"), 0, 0.1), "v"),
     (lambda: DifferentialDrive(wheel_base=0, max_wheel_speed=1), "wheel_base"),
     (lambda: DifferentialDrive(wheel_base=1, max_wheel_speed=-1), "max_wheel_speed"),
+    (lambda: DifferentialDrive(wheel_base=1, max_wheel_speed=1).limit(float("nan"), 5), "v"),
+    (lambda: DifferentialDrive(wheel_base=1, max_wheel_speed=1).limit(0, float("inf")), "omega"),
 ]
 
 

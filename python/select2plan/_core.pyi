@@ -106,7 +106,9 @@ class PathTracker:
     """Tracks the polyline from the robot's pose at the first step through ``waypoints`` with
     PD on the signed cross-track error plus a proportional heading term (Robinson et al.,
     IROS 2023). Defaults are for floor metres and seconds; every keyword left as None takes
-    its tuned default (see ``.gains``)."""
+    its tuned default (see ``.gains``). In pixels, multiply ``v_max``, ``goal_tolerance`` and
+    ``slow_radius`` by the pixels per metre and divide ``kp`` and ``kd`` by it. ``done`` turns
+    true within ``goal_tolerance`` of the last waypoint, on the last segment only."""
 
     def __new__(
         cls,

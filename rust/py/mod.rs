@@ -702,8 +702,8 @@ impl PyDifferentialDrive {
         Ok(self.inner.step(v, omega, dt)?)
     }
     /// The (v, omega) executed for a command after the wheel limits.
-    fn limit(&self, v: f64, omega: f64) -> (f64, f64) {
-        self.inner.limit(v, omega)
+    fn limit(&self, v: f64, omega: f64) -> PyResult<(f64, f64)> {
+        Ok(self.inner.limit(v, omega)?)
     }
     #[getter]
     fn x(&self) -> f64 {
