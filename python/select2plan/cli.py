@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -87,8 +88,6 @@ def _synth_tpv(args: argparse.Namespace) -> int:
 
 
 def _sim_tpv(args: argparse.Namespace) -> int:
-    import json
-
     import cv2
 
     from select2plan.envs import (
@@ -113,6 +112,95 @@ def _sim_tpv(args: argparse.Namespace) -> int:
     print(f"{status}: {len(run.plans)} plans, {run.time_s:.1f} s, {run.path_length:.2f} m, "
           f"{run.goal_distance:.2f} m from the goal; wrote {out / 'run.png'}, "
           f"{out / 'run.json'}")
+    return 0
+
+
+def _memory_build(args: argparse.Namespace) -> int:
+    from select2plan.embedders import get_embedder
+    from select2plan.memory import ExperientialMemory, importers
+
+    sources = [a for a in ("from_dataset", "from_episodes", "from_video", "from_human")
+               if getattr(args, a)]
+    if len(sources) != 1:
+        raise ValueError("memory build: give exactly one of --from-dataset, --from-episodes, "
+                         "--from-video, --from-human")
+    if args.embedder.split(":")[0] == "classical":
+        print("embedder: the classical descriptor (offline fallback, not Swin)", file=sys.stderr)
+    embedder = get_embedder(args.embedder)
+    total = None
+    if args.from_dataset:
+        from select2plan.envs.tpv_dataset import load_tpv_dataset
+
+        total = len(load_tpv_dataset(args.from_dataset))
+        records = importers.records_from_tpv_dataset(args.from_dataset, crop=args.crop)
+    elif args.from_episodes:
+        records = importers.records_from_episodes(args.from_episodes)
+    elif args.from_video:
+        records = importers.records_from_video(
+            args.from_video, every=args.every, labels=args.labels, setting=args.setting,
+            room=args.room, camera=args.camera, source=args.source)
+    else:
+        if not (args.track and args.floor_mask):
+            raise ValueError("--from-human: needs --track CSV and --floor-mask FILE")
+        records = importers.records_from_human_traversal(
+            args.from_human, args.track, args.floor_mask, every=args.every, room=args.room,
+            camera=args.camera)
+    with ExperientialMemory.open_or_create(args.out, embedder, spec=args.embedder) as mem:
+        report = importers.build_memory(mem, records, embedder, batch_size=args.batch_size,
+                                        progress=importers.stderr_progress("memory build"),
+                                        total=total)
+        print(json.dumps({**report.to_json(), "records": len(mem), "memory": str(args.out)}))
+    return 0
+
+
+def _memory_info(args: argparse.Namespace) -> int:
+    from select2plan.memory import ExperientialMemory
+
+    with ExperientialMemory.open(args.memory) as mem:
+        print(json.dumps(mem.info(), indent=1))
+    return 0
+
+
+def _memory_query(args: argparse.Namespace) -> int:
+    import cv2
+
+    from select2plan.embedders import get_embedder
+    from select2plan.memory import ExperientialMemory, QueryContext, Sampler, contact_sheet
+    from select2plan.memory.importers import retrieved_json
+
+    image = cv2.imread(args.image, cv2.IMREAD_COLOR)
+    if image is None:
+        raise ValueError(f"{args.image}: cannot read the image (missing, or not an image)")
+    with ExperientialMemory.open(args.memory) as mem:
+        spec = args.embedder or mem.embedder_spec
+        if not spec:
+            raise ValueError(f"{args.memory}: records no embedder spec; pass --embedder")
+        sampler = Sampler(mem, get_embedder(spec), k=args.k, lambda_=args.lambda_)
+        q = QueryContext(uid=args.uid, room=args.room, episode=args.episode)
+        picks = sampler.sample(image, scenario=args.scenario, query=q)
+        print(json.dumps({"memory": str(args.memory), "scenario": args.scenario, "k": args.k,
+                          "lambda": args.lambda_,
+                          "picks": [retrieved_json(p.record, p.score) for p in picks]},
+                         indent=1))
+        out = Path(args.sheet)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        cv2.imwrite(str(out), contact_sheet(image, mem, picks))
+        print(f"contact sheet: {out}", file=sys.stderr)
+    return 0
+
+
+def _memory_export_qdrant(args: argparse.Namespace) -> int:
+    from select2plan.memory import ExperientialMemory
+    from select2plan.memory.importers import stderr_progress
+    from select2plan.memory.qdrant import export_to_qdrant
+
+    if (args.url is None) == (args.path is None):
+        raise ValueError("memory export-qdrant: give exactly one of --url and --path")
+    with ExperientialMemory.open(args.memory) as mem:
+        n = export_to_qdrant(mem, args.url or args.path, args.collection,
+                             progress=stderr_progress("export-qdrant"))
+    print(json.dumps({"exported": n, "collection": args.collection,
+                      "target": args.url or args.path}))
     return 0
 
 
@@ -179,6 +267,58 @@ def build_parser() -> argparse.ArgumentParser:
                    help="labels per plan (default: 4)")
     c.add_argument("--dt", type=_positive_float, default=0.05, help="control period, s")
     c.set_defaults(func=_sim_tpv)
+
+    mem = sub.add_parser("memory", help="experiential memory: build, inspect, query, export")
+    msub2 = mem.add_subparsers(dest="memory_command", required=True)
+    b = msub2.add_parser("build", help="embed and store experiences (re-running adds only the "
+                         "missing records)")
+    b.add_argument("--out", required=True, help="the memory folder (created or extended)")
+    b.add_argument("--from-dataset", help="a TPV dataset folder (ground truth as answers)")
+    b.add_argument("--from-episodes", help="a folder of <episode>/episode.json")
+    b.add_argument("--from-video", help="a video clip (frames sampled with OpenCV)")
+    b.add_argument("--from-human", help="a video of a person walking (needs --track, "
+                   "--floor-mask)")
+    b.add_argument("--track", help="t,x,y CSV of the person's floor point (--from-human)")
+    b.add_argument("--floor-mask", help="floor mask image (--from-human)")
+    b.add_argument("--labels", help="JSON labels of video frames (--from-video)")
+    b.add_argument("--every", type=_positive_float, default=1.0,
+                   help="sample a video frame every this many seconds (default: 1)")
+    b.add_argument("--setting", choices=["tpv", "fpv"], default="tpv")
+    b.add_argument("--room", default="")
+    b.add_argument("--camera", default="")
+    b.add_argument("--source", choices=["robot", "human", "online"], default="online",
+                   help="source of video frames (default: online)")
+    b.add_argument("--crop", action="store_true", help="store annotated images cropped to "
+                   "the labels and goal")
+    b.add_argument("--embedder", default="swin",
+                   help="swin (default: microsoft/swin-base-patch4-window7-224), "
+                   "swin:<dir-or-hub-id>, or classical (the offline fallback, no weights)")
+    b.add_argument("--batch-size", type=_positive_int, default=16)
+    b.set_defaults(func=_memory_build)
+    i = msub2.add_parser("info", help="print a memory's summary as JSON")
+    i.add_argument("memory")
+    i.set_defaults(func=_memory_info)
+    q = msub2.add_parser("query", help="retrieve k examples for an image (MMR) and write a "
+                         "contact sheet")
+    q.add_argument("memory")
+    q.add_argument("image")
+    q.add_argument("--k", type=_positive_int, default=10)
+    q.add_argument("--lambda", dest="lambda_", type=_unit_interval, default=0.5)
+    q.add_argument("--scenario", choices=["all", "A", "D", "H", "O", "zero-shot"],
+                   default="all")
+    q.add_argument("--room", help="the query's room (scenario D)")
+    q.add_argument("--episode", help="the query's episode (scenario A excludes it)")
+    q.add_argument("--uid", help="the query's own record, excluded")
+    q.add_argument("--embedder", help="override the memory's embedder spec")
+    q.add_argument("--sheet", default="query-sheet.png",
+                   help="contact sheet PNG (default: query-sheet.png)")
+    q.set_defaults(func=_memory_query)
+    x = msub2.add_parser("export-qdrant", help="copy a memory (records + vectors) to Qdrant")
+    x.add_argument("memory")
+    x.add_argument("--url", help="a Qdrant server, e.g. http://localhost:6333")
+    x.add_argument("--path", help="a local Qdrant folder (qdrant-client local mode)")
+    x.add_argument("--collection", default="select2plan")
+    x.set_defaults(func=_memory_export_qdrant)
     return p
 
 

@@ -233,7 +233,8 @@ def annotate_tpv(
     pts = [as_point(keypoints.center, "keypoints.center")]
     pts += [as_point(p, f"keypoints.xy[{i}]") for i, p in enumerate(keypoints.xy.tolist())]
     for lab, (x, y) in zip(labels, pts, strict=True):
-        if not (0 <= x < w and 0 <= y < h):
+        # the pixel convention of concentric_keypoints: round(x), round(y) inside the image
+        if not (-0.5 <= x < w - 0.5 and -0.5 <= y < h - 0.5):
             what = "the robot (center)" if lab == 0 else f"label {lab}"
             raise ValueError(f"keypoints: {what} at ({x:.1f}, {y:.1f}) is outside the "
                              f"{w}x{h} image")

@@ -1,0 +1,49 @@
+"""Experiential memory: the on-disk store of past experiences, filters, the sampler.
+
+``ExperientialMemory`` (``store.py``) is the embedded store; ``Filter`` / ``scenario_filter``
+(``filters.py``) compile metadata constraints and the paper's scenarios A/D/H/O to candidate
+masks; ``Sampler`` (``sampler.py``) embeds a live frame and picks k examples with exact MMR;
+``importers.py`` turns TPV datasets, recorded episodes, videos and human traversals into
+records; ``qdrant.py`` is the same interface over a Qdrant server for memories beyond one
+machine. Names load lazily.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_LAZY = {
+    "COLUMNS": "store",
+    "SCHEMA_VERSION": "store",
+    "SETTINGS": "store",
+    "SOURCES": "store",
+    "EmbedderInfo": "store",
+    "EmbedderMismatchError": "store",
+    "ExperientialMemory": "store",
+    "MemorySchemaError": "store",
+    "MemoryStoreError": "store",
+    "Record": "store",
+    "RecordError": "store",
+    "StoredRecord": "store",
+    "SCENARIOS": "filters",
+    "Filter": "filters",
+    "QueryContext": "filters",
+    "scenario_filter": "filters",
+    "Retrieved": "sampler",
+    "Sampler": "sampler",
+    "contact_sheet": "sampler",
+}
+
+__all__ = sorted(_LAZY)
+
+
+def __getattr__(name: str) -> Any:
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'select2plan.memory' has no attribute {name!r}")
+    return getattr(importlib.import_module(f"select2plan.memory.{module}"), name)
+
+
+def __dir__() -> list[str]:
+    return __all__

@@ -1,0 +1,106 @@
+"""Metadata filters that compile to a candidate mask for MMR, and the paper's scenarios.
+
+Scenarios (paper, TPV experiments): **A** all experiences but the query frame and its episode;
+**D** experiences from other rooms only (the query's room excluded); **H** human traversals
+only; **O** online footage only; **zero-shot** no examples. Every scenario also excludes the
+query frame itself (leave-one-out), so a memory built from an evaluation set can be used on it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
+
+import numpy as np
+import numpy.typing as npt
+
+if TYPE_CHECKING:
+    from select2plan.memory.store import ExperientialMemory
+
+SCENARIOS = ("A", "D", "H", "O", "zero-shot", "all")
+
+
+@dataclass(frozen=True)
+class Filter:
+    """Which records may be retrieved. ``None`` = no constraint; ``exclude_*`` always apply."""
+
+    setting: str | None = None
+    sources: tuple[str, ...] | None = None
+    rooms: tuple[str, ...] | None = None
+    cameras: tuple[str, ...] | None = None
+    exclude_rooms: tuple[str, ...] = ()
+    exclude_episodes: tuple[str, ...] = ()
+    exclude_uids: tuple[str, ...] = ()
+    exclude_rows: tuple[int, ...] = ()
+    none: bool = False  # zero-shot: nothing is a candidate
+
+    def mask(self, memory: ExperientialMemory) -> npt.NDArray[np.bool_]:
+        """Boolean [len(memory)]: True where a record is a candidate."""
+        n = len(memory)
+        out = np.ones(n, dtype=bool)
+        if self.none or n == 0:
+            return out & (not self.none)
+
+        def isin(col: str, values: Sequence[str]) -> npt.NDArray[np.bool_]:
+            codes = memory.codes(col)
+            wanted = [codes[v] for v in values if v in codes]
+            return np.isin(np.asarray(memory.column(col)), wanted)
+
+        if self.setting is not None:
+            out &= isin("setting", [self.setting])
+        if self.sources is not None:
+            out &= isin("source", self.sources)
+        if self.rooms is not None:
+            out &= isin("room", self.rooms)
+        if self.cameras is not None:
+            out &= isin("camera", self.cameras)
+        if self.exclude_rooms:
+            out &= ~isin("room", self.exclude_rooms)
+        episodes = [e for e in self.exclude_episodes if e]
+        if episodes:
+            out &= ~isin("episode", episodes)
+        for uid in self.exclude_uids:
+            row = memory.row_of(uid)
+            if row is not None:
+                out[row] = False
+        rows = [r for r in self.exclude_rows if 0 <= r < n]
+        out[rows] = False
+        return out
+
+
+@dataclass(frozen=True)
+class QueryContext:
+    """What the scenarios need to know about the live frame (all optional)."""
+
+    uid: str | None = None
+    room: str | None = None
+    episode: str | None = None
+    setting: str | None = None
+
+
+def scenario_filter(scenario: str, query: QueryContext | None = None, *,
+                    base: Filter | None = None) -> Filter:
+    """The paper's scenario as a :class:`Filter` (ValueError for an unknown name, or for D
+    without the query's room)."""
+    q = query or QueryContext()
+    f = base or Filter()
+    if q.setting is not None and f.setting is None:
+        f = replace(f, setting=q.setting)
+    if q.uid:
+        f = replace(f, exclude_uids=(*f.exclude_uids, q.uid))
+    if scenario == "all":
+        return f
+    if scenario == "zero-shot":
+        return replace(f, none=True)
+    if scenario == "A":
+        return replace(f, exclude_episodes=(*f.exclude_episodes, q.episode)) if q.episode else f
+    if scenario == "D":
+        if not q.room:
+            raise ValueError("scenario: D excludes the query's room, so the query needs a room")
+        return replace(f, exclude_rooms=(*f.exclude_rooms, q.room))
+    if scenario == "H":
+        return replace(f, sources=("human",))
+    if scenario == "O":
+        return replace(f, sources=("online",))
+    raise ValueError(f"scenario: must be one of {', '.join(SCENARIOS)}, got {scenario!r}")

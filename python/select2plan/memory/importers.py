@@ -1,0 +1,362 @@
+"""Importers: experiences from TPV datasets, recorded episodes, video clips and human
+traversals, as :class:`~select2plan.memory.store.Record` streams, and the builder that embeds
+and stores them (resumable: records already stored are skipped before anything is computed).
+
+Recorded episodes (``--from-episodes DIR``) are folders ``DIR/<episode>/episode.json``::
+
+    {"setting": "tpv", "room": "lab", "camera": "cam1", "source": "robot",
+     "goal": {"x": 410, "y": 220, "radius": 12},
+     "steps": [{"frame": "000.png", "annotated": "000_annotated.png",
+                "keypoints": {...Keypoints.to_json()...}, "labels": [3, 7],
+                "dangerous": [5], "explanation": "...", "prompt": "..."}, ...]}
+
+(FPV steps carry ``"answer": {...}`` instead of ``labels``; any step may give ``"answer"``
+verbatim.) Video label files (``--labels``) are JSON ``{"frames": {"<frame index>": {"labels":
+[...], "explanation": "..."}}}``; frames without a label are stored with no answer, to be
+labelled later. A human-traversal track is a CSV with columns ``t,x,y`` (seconds, pixel of the
+person's floor contact point).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import sys
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from select2plan.memory.store import ExperientialMemory, Record, RecordError, StoredRecord
+
+GT_EXPLANATION = ("Ground truth of the dataset: the shortest path to the goal over the "
+                  "keypoints that keeps clear of every obstacle.")
+
+
+class ImportError_(ValueError):
+    """An input that cannot be imported (names the file)."""
+
+
+def _read_image(path: Path) -> npt.NDArray[np.uint8]:
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise ImportError_(f"{path}: cannot read the image (missing, or not an image)")
+    return img
+
+
+def _tpv_answer(labels: Sequence[int], dangerous: Sequence[int],
+                explanation: str | None) -> dict[str, Any]:
+    return {"labels": [int(v) for v in labels], "dangerous": [int(v) for v in dangerous],
+            "explanation": explanation or ""}
+
+
+# ---- TPV datasets ----------------------------------------------------------------------------
+
+
+def records_from_tpv_dataset(path: str | Path, *, crop: bool = False) -> Iterator[Record]:
+    """Each frame with ground truth becomes a record whose answer is the ground truth."""
+    from select2plan.annotate import annotate_tpv
+    from select2plan.envs.tpv_dataset import load_tpv_dataset
+
+    ds = load_tpv_dataset(path)
+    name = Path(path).resolve().name
+    for rec in ds:
+        frame = ds.image(rec)
+        kp = rec.keypoints
+        if kp is None:  # computed by the loader when only parameters were given
+            kp = rec.keypoint_params.compute(ds.floor_mask(rec), (rec.robot.x, rec.robot.y),
+                                             homography=rec.homography)
+        ann = annotate_tpv(frame, kp, goal=(rec.goal.x, rec.goal.y, rec.goal.radius), crop=crop)
+        yield Record(
+            uid=f"tpv-dataset:{name}/{rec.id}", setting="tpv", image=frame,
+            annotated_image=ann.image, room=rec.room, camera=rec.camera,
+            source=rec.source,  # type: ignore[arg-type]
+            goal={"x": rec.goal.x, "y": rec.goal.y, "radius": rec.goal.radius},
+            answer=_tpv_answer(rec.ground_truth, rec.dangerous, GT_EXPLANATION),
+            explanation=GT_EXPLANATION, keypoints=kp.to_json(), labels=list(rec.ground_truth),
+            episode=rec.episode or f"{name}/{rec.id}", step=rec.step,
+            tags=("tpv-dataset", name))
+
+
+# ---- recorded episodes -----------------------------------------------------------------------
+
+
+def records_from_episodes(path: str | Path) -> Iterator[Record]:
+    """Every step of every ``<episode>/episode.json`` under ``path`` (see the module docs)."""
+    root = Path(path)
+    if not root.is_dir():
+        raise ImportError_(f"{root}: is not a folder of episodes")
+    files = sorted(root.glob("*/episode.json"))
+    if not files:
+        raise ImportError_(f"{root}: holds no <episode>/episode.json")
+    for f in files:
+        try:
+            ep = json.loads(f.read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise ImportError_(f"{f}: is not valid JSON ({e})") from None
+        if not isinstance(ep, dict) or not isinstance(ep.get("steps"), list):
+            raise ImportError_(f"{f}: needs an object with a 'steps' list")
+        setting = ep.get("setting", "tpv")
+        for i, st in enumerate(ep["steps"]):
+            if not isinstance(st, dict) or "frame" not in st:
+                raise ImportError_(f"{f}: step {i} needs a 'frame'")
+            frame = f.parent / str(st["frame"])
+            annotated = f.parent / str(st["annotated"]) if st.get("annotated") else None
+            labels = st.get("labels")
+            answer = st.get("answer")
+            if answer is None and labels is not None:
+                answer = _tpv_answer(labels, st.get("dangerous", []), st.get("explanation"))
+            yield Record(
+                uid=f"episode:{f.parent.name}/{i}", setting=setting, image=frame,
+                annotated_image=annotated, room=str(ep.get("room", "")),
+                camera=str(ep.get("camera", "")), source=ep.get("source", "robot"),
+                goal=st.get("goal", ep.get("goal")), prompt=st.get("prompt"), answer=answer,
+                explanation=st.get("explanation"), keypoints=st.get("keypoints"),
+                labels=labels, episode=f.parent.name, step=i,
+                tags=tuple(ep.get("tags", ())))
+
+
+# ---- videos ----------------------------------------------------------------------------------
+
+
+def video_frames(path: str | Path, *, every: float = 1.0
+                 ) -> Iterator[tuple[int, float, npt.NDArray[np.uint8]]]:
+    """(frame index, time s, BGR frame) every ``every`` seconds of a video (OpenCV)."""
+    import cv2
+
+    p = Path(path)
+    if not p.is_file():
+        raise ImportError_(f"{p}: no such video file")
+    if not (math.isfinite(every) and every > 0):
+        raise ValueError(f"every: must be > 0 seconds, got {every}")
+    cap = cv2.VideoCapture(str(p))
+    try:
+        if not cap.isOpened():
+            raise ImportError_(f"{p}: OpenCV cannot open this video")
+        fps = cap.get(cv2.CAP_PROP_FPS) or 0.0
+        if not (math.isfinite(fps) and fps > 0):
+            fps = 25.0
+        step = max(1, round(every * fps))
+        index, decoded = 0, 0
+        while True:
+            ok, frame = cap.read()
+            if not ok:
+                break
+            decoded += 1
+            if index % step == 0:
+                yield index, index / fps, frame
+            index += 1
+        if decoded == 0:
+            raise ImportError_(f"{p}: no frame could be decoded")
+    finally:
+        cap.release()
+
+
+def _labels_file(path: str | Path | None) -> dict[int, dict[str, Any]]:
+    if path is None:
+        return {}
+    p = Path(path)
+    try:
+        d = json.loads(p.read_text())
+        return {int(k): v for k, v in d["frames"].items()}
+    except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError, AttributeError) as e:
+        raise ImportError_(f"{p}: expected {{\"frames\": {{\"<index>\": {{...}}}}}} ({e})"
+                           ) from None
+
+
+def records_from_video(path: str | Path, *, every: float = 1.0,
+                       labels: str | Path | None = None, setting: str = "tpv",
+                       room: str = "", camera: str = "", source: str = "online",
+                       goal: Any = None) -> Iterator[Record]:
+    """Frames sampled every ``every`` s; labelled from ``labels`` where given, else unlabelled."""
+    name = Path(path).name
+    table = _labels_file(labels)
+    for index, t, frame in video_frames(path, every=every):
+        lab = table.get(index, {})
+        answer = lab.get("answer")
+        if answer is None and "labels" in lab:
+            answer = _tpv_answer(lab["labels"], lab.get("dangerous", []), lab.get("explanation"))
+        yield Record(uid=f"video:{name}/{index}", setting=setting,  # type: ignore[arg-type]
+                     image=frame, room=room, camera=camera,
+                     source=source,  # type: ignore[arg-type]
+                     goal=lab.get("goal", goal), answer=answer,
+                     explanation=lab.get("explanation"), keypoints=lab.get("keypoints"),
+                     labels=lab.get("labels"), episode=name, step=index,
+                     tags=("video", f"t={t:.3f}") if answer else ("video", f"t={t:.3f}",
+                                                                    "unlabelled"))
+
+
+# ---- human traversals ------------------------------------------------------------------------
+
+
+def read_track(path: str | Path) -> npt.NDArray[np.float64]:
+    """A ``t,x,y`` CSV as float64 [n, 3], sorted by time."""
+    p = Path(path)
+    try:
+        with open(p, newline="") as f:
+            rows = [(float(r["t"]), float(r["x"]), float(r["y"])) for r in csv.DictReader(f)]
+    except (OSError, KeyError, TypeError, ValueError) as e:
+        raise ImportError_(f"{p}: expected a CSV with columns t,x,y ({e})") from None
+    a = np.asarray(rows, dtype=np.float64).reshape(-1, 3)
+    if len(a) < 2 or not np.isfinite(a).all():
+        raise ImportError_(f"{p}: needs at least two finite rows")
+    return a[np.argsort(a[:, 0], kind="stable")]
+
+
+def labels_along_track(keypoints: Any, track_xy: npt.NDArray[np.float64], *,
+                       ring_spacing: float, horizon: int = 4, snap: float | None = None
+                       ) -> list[int]:
+    """The keypoint labels a traversal passes: for ring j = 1, 2, ... the first track point at
+    least ``j * ring_spacing`` from the start, snapped to the nearest keypoint (within ``snap``,
+    default one ring spacing); consecutive repeats dropped; at most ``horizon`` labels."""
+    if len(keypoints) == 0 or len(track_xy) < 2:
+        return []
+    snap = ring_spacing if snap is None else snap
+    start = track_xy[0]
+    dist = np.hypot(track_xy[:, 0] - start[0], track_xy[:, 1] - start[1])
+    out: list[int] = []
+    j = 1
+    while len(out) < horizon:
+        idx = np.flatnonzero(dist >= j * ring_spacing)
+        if len(idx) == 0:
+            break
+        p = track_xy[idx[0]]
+        d = np.hypot(keypoints.xy[:, 0] - p[0], keypoints.xy[:, 1] - p[1])
+        k = int(np.argmin(d))
+        if d[k] <= snap:
+            label = int(keypoints.labels[k])
+            if not out or out[-1] != label:
+                out.append(label)
+        j += 1
+    return out
+
+
+def records_from_human_traversal(video: str | Path, track: str | Path,
+                                 floor_mask: str | Path, *, ring_spacing: float = 45.0,
+                                 clearance: float = 6.0, every: float = 1.0, horizon: int = 4,
+                                 lookahead: float = 4.0, room: str = "", camera: str = "",
+                                 goal: Any = None) -> Iterator[Record]:
+    """A person walking through the room: at each sampled frame, keypoints around the person's
+    floor point, and the labels their next ``lookahead`` seconds pass (source "human")."""
+    from select2plan._geometry import concentric_keypoints
+    from select2plan.annotate import annotate_tpv
+    from select2plan.perception import floor_mask_from_file
+
+    tr = read_track(track)
+    name = Path(video).name
+    mask = None
+    for index, t, frame in video_frames(video, every=every):
+        if mask is None:
+            mask = floor_mask_from_file(floor_mask, shape=frame.shape[:2])
+        if t < tr[0, 0] or t > tr[-1, 0]:
+            continue
+        x, y = np.interp(t, tr[:, 0], tr[:, 1]), np.interp(t, tr[:, 0], tr[:, 2])
+        fut = tr[(tr[:, 0] > t) & (tr[:, 0] <= t + lookahead)]
+        path = np.vstack([[x, y], fut[:, 1:]])
+        try:
+            kp = concentric_keypoints(mask, (x, y), ring_spacing=ring_spacing,
+                                      clearance=clearance)
+        except ValueError as e:
+            raise ImportError_(f"{track}: at t = {t:.2f} s the person is at ({x:.1f}, "
+                               f"{y:.1f}): {e}") from None
+        labels = labels_along_track(kp, path, ring_spacing=ring_spacing, horizon=horizon)
+        if not labels:
+            continue
+        ann = annotate_tpv(frame, kp, goal=goal)
+        yield Record(uid=f"human:{name}/{index}", setting="tpv", image=frame,
+                     annotated_image=ann.image, room=room, camera=camera, source="human",
+                     goal=goal, answer=_tpv_answer(labels, [], "The path a person walked."),
+                     explanation="The path a person walked.", keypoints=kp.to_json(),
+                     labels=labels, episode=name, step=index, tags=("human-traversal",))
+
+
+# ---- building --------------------------------------------------------------------------------
+
+
+@dataclass
+class BuildReport:
+    """What :func:`build_memory` did."""
+
+    added: int = 0
+    skipped: int = 0
+
+    def to_json(self) -> dict[str, int]:
+        return {"added": self.added, "skipped": self.skipped}
+
+
+def _as_array(img: Any, uid: str) -> npt.NDArray[np.uint8]:
+    if isinstance(img, (str, Path)):
+        try:
+            return _read_image(Path(img))
+        except ImportError_ as e:
+            raise RecordError(f"record {uid!r}: {e}") from None
+    return np.asarray(img)
+
+
+def build_memory(memory: ExperientialMemory, records: Iterable[Record], embedder: Any, *,
+                 batch_size: int = 16,
+                 progress: Callable[[int, int | None], None] | None = None,
+                 total: int | None = None) -> BuildReport:
+    """Embed and store ``records``; each record is committed on its own, so an interrupted
+    build loses at most the record being written and a re-run completes it (stored uids are
+    skipped before embedding)."""
+    memory.check_embedder(embedder)
+    report = BuildReport()
+    batch: list[Record] = []
+    seen = 0
+
+    def flush() -> None:
+        if not batch:
+            return
+        images = [_as_array(r.image, r.uid) for r in batch]
+        vecs = np.asarray(embedder.embed(images), dtype=np.float32)
+        for rec, vec in zip(batch, vecs, strict=True):
+            memory.add([rec], vec[None])
+            report.added += 1
+        batch.clear()
+
+    for rec in records:
+        seen += 1
+        if rec.uid in memory:
+            report.skipped += 1
+        else:
+            batch.append(rec)
+            if len(batch) >= batch_size:
+                flush()
+        if progress is not None:
+            progress(seen, total)
+    flush()
+    if progress is not None and seen != total:
+        progress(seen, seen)
+    return report
+
+
+def stderr_progress(label: str) -> Callable[[int, int | None], None]:
+    """A one-line progress bar on stderr (a count when the total is unknown); the line ends
+    when done reaches total."""
+
+    def show(done: int, total: int | None) -> None:
+        if total:
+            width = 30
+            fill = min(width, width * done // total)
+            sys.stderr.write(f"\r{label} [{'#' * fill}{'.' * (width - fill)}] {done}/{total}")
+        else:
+            sys.stderr.write(f"\r{label} {done}")
+        if total is not None and done >= total:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+    return show
+
+
+def retrieved_json(rec: StoredRecord, score: float) -> dict[str, Any]:
+    """A retrieved record for printing."""
+    return {"row": rec.row, "uid": rec.uid, "score": round(score, 6), "room": rec.room,
+            "camera": rec.camera, "source": rec.source, "episode": rec.episode,
+            "labels": None if rec.labels is None else list(rec.labels), "image": rec.image}

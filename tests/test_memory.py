@@ -1,0 +1,438 @@
+"""The experiential memory: store, filters, sampler, importers, CLI, crash safety."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+import select2plan
+from select2plan.embedders import get_embedder
+from select2plan.memory import (
+    EmbedderInfo,
+    EmbedderMismatchError,
+    ExperientialMemory,
+    Filter,
+    MemorySchemaError,
+    MemoryStoreError,
+    QueryContext,
+    Record,
+    RecordError,
+    Sampler,
+    importers,
+    scenario_filter,
+)
+
+INFO = EmbedderInfo("test-emb", 8, {"size": 8})
+
+
+def rec(i: int, **kw) -> Record:
+    img = np.full((12, 16, 3), i % 256, np.uint8)
+    img[0, 0] = (i // 256) % 256
+    base = dict(uid=f"r{i}", setting="tpv", image=img, room=f"room{i % 3}", camera="cam",
+                source=("robot", "human", "online")[i % 3], episode=f"ep{i // 4}", step=i % 4,
+                labels=[1, 2], keypoints={"labels": [1, 2, 3]}, answer={"labels": [1, 2]})
+    base.update(kw)
+    return Record(**base)
+
+
+@pytest.fixture
+def mem(tmp_path):
+    m = ExperientialMemory.create(tmp_path / "m", INFO)
+    rng = np.random.default_rng(0)
+    m.add([rec(i) for i in range(24)], rng.standard_normal((24, 8)))
+    yield m
+    m.close()
+
+
+def test_store_round_trip(mem, tmp_path):
+    assert len(mem) == 24
+    r = mem.get(5)
+    assert (r.uid, r.room, r.source, r.episode, r.step, r.labels) == ("r5", "room2", "online",
+                                                                     "ep1", 1, (1, 2))
+    img = mem.image(r.image)
+    assert img.shape == (12, 16, 3) and (img[1:] == 5).all() and (img[0, 0] == 0).all()
+    assert [x.uid for x in mem.records([3, 1])] == ["r3", "r1"]
+    assert [x.row for x in mem.records()] == list(range(24))
+    e = mem.embeddings
+    assert isinstance(e, np.memmap) and e.shape == (24, 8) and e.dtype == np.float32
+    h = mem.content_hash()
+    mem.close()
+    again = ExperientialMemory.open(tmp_path / "m")
+    assert len(again) == 24 and again.content_hash() == h
+    np.testing.assert_array_equal(again.embeddings, e)
+    info = again.info()
+    assert info["records"] == 24 and info["embedder"] == "test-emb" and info["dim"] == 8
+    assert info["sources"] == {"robot": 8, "human": 8, "online": 8}
+    again.close()
+
+
+def test_re_adding_a_uid_is_a_no_op(mem):
+    before = mem.content_hash()
+    rows = mem.add([rec(3), rec(100)], np.ones((2, 8)))
+    assert rows == [3, 24] and len(mem) == 25
+    assert mem.add([rec(100)], np.zeros((1, 8))) == [24]
+    assert len(mem) == 25 and mem.content_hash() != before
+
+
+def test_identical_images_are_stored_once(tmp_path):
+    with ExperientialMemory.create(tmp_path / "m", INFO) as m:
+        img = np.zeros((5, 5, 3), np.uint8)
+        m.add([rec(1, image=img), rec(2, image=img.copy(), annotated_image=img)], np.ones((2, 8)))
+        files = list((tmp_path / "m" / "images").glob("*/*"))
+        assert len(files) == 1 and m.info()["images"] == 1
+
+
+def test_filters_and_scenarios(mem):
+    rows = list(mem.records())
+    room = np.array([r.room for r in rows])
+    src = np.array([r.source for r in rows])
+    ep = np.array([r.episode for r in rows])
+    uid = np.array([r.uid for r in rows])
+    q = QueryContext(uid="r5", room="room2", episode="ep1")
+    np.testing.assert_array_equal(scenario_filter("A", q).mask(mem), (ep != "ep1") & (uid != "r5"))
+    np.testing.assert_array_equal(scenario_filter("D", q).mask(mem), room != "room2")
+    np.testing.assert_array_equal(scenario_filter("H", q).mask(mem), (src == "human") &
+                                  (uid != "r5"))
+    np.testing.assert_array_equal(scenario_filter("O", q).mask(mem), (src == "online") &
+                                  (uid != "r5"))
+    assert not scenario_filter("zero-shot", q).mask(mem).any()
+    np.testing.assert_array_equal(scenario_filter("all", q).mask(mem), uid != "r5")
+    f = Filter(rooms=("room0", "nowhere"), exclude_rows=(0,))
+    np.testing.assert_array_equal(f.mask(mem), (room == "room0") & (np.arange(24) != 0))
+    with pytest.raises(ValueError, match="^scenario: D"):
+        scenario_filter("D", QueryContext())
+    with pytest.raises(ValueError, match="^scenario:"):
+        scenario_filter("B", q)
+
+
+class FixedEmbedder:
+    """A deterministic embedder for the tests: the image's mean colour, tiled."""
+
+    id, dim, preprocessing = "test-emb", 8, {"size": 8}
+
+    def embed(self, images):
+        return np.asarray([np.tile(np.asarray(im, np.float32).reshape(-1, 3).mean(0) + 1, 3)[:8]
+                           for im in images], np.float32)
+
+
+def test_sampler_is_exact_mmr_over_the_filtered_memory(mem):
+    s = Sampler(mem, FixedEmbedder(), k=5, lambda_=0.4)
+    q = QueryContext(uid="r5", room="room2", episode="ep1")
+    picks = s.sample(np.full((12, 16, 3), 7, np.uint8), scenario="D", query=q)
+    mask = scenario_filter("D", q).mask(mem)
+    qv = FixedEmbedder().embed([np.full((12, 16, 3), 7, np.uint8)])[0]
+    rows, scores = select2plan.mmr(np.asarray(mem.embeddings), qv, 5, 0.4, candidates=mask)
+    assert [p.row for p in picks] == rows.tolist()
+    np.testing.assert_allclose([p.score for p in picks], scores, rtol=1e-6)
+    assert all(p.record.room != "room2" for p in picks)
+    indexed = Sampler(mem, FixedEmbedder(), k=5, lambda_=0.4, index=True)
+    assert [p.row for p in indexed.sample(query_vector=qv, scenario="D", query=q)] == \
+        rows.tolist()
+    assert s.sample(query_vector=qv, scenario="zero-shot") == []
+    with pytest.raises(ValueError, match="^k:"):
+        Sampler(mem, FixedEmbedder(), k=0)
+    with pytest.raises(ValueError, match="^lambda_:"):
+        Sampler(mem, FixedEmbedder(), lambda_=1.5)
+
+
+def test_embedder_mismatch_is_refused(mem):
+    class Other(FixedEmbedder):
+        id = "another-model"
+
+    with pytest.raises(EmbedderMismatchError, match="another-model"):
+        Sampler(mem, Other())
+
+    class OtherDim(FixedEmbedder):
+        dim = 9
+
+    with pytest.raises(EmbedderMismatchError, match="dim 9 != 8"):
+        mem.check_embedder(OtherDim())
+
+    class OtherPrep(FixedEmbedder):
+        preprocessing = {"size": 16}
+
+    with pytest.raises(EmbedderMismatchError, match="preprocessing"):
+        mem.check_embedder(OtherPrep())
+
+
+def store_files(path: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(path)): p.read_bytes() for p in sorted(path.rglob("*"))
+            if p.is_file() and p.name != "lock" and not p.name.endswith(("-wal", "-shm"))}
+
+
+def test_bad_records_store_nothing(mem, tmp_path):
+    mem.close()
+    m = ExperientialMemory.open(tmp_path / "m", mode="a")
+    before = m.content_hash()
+    n_images = len(list((tmp_path / "m" / "images").glob("*/*")))
+    bad_file = tmp_path / "broken.png"
+    bad_file.write_bytes(b"not an image")
+    cases = [
+        (rec(200, image=tmp_path / "missing.png"), "missing.png"),
+        (rec(201, image=bad_file), "broken.png"),
+        (rec(202, labels=[1, 9]), r"labels \[9\] are not in its keypoints"),
+        (rec(203, source="robots"), "source"),
+        (rec(204, setting="3d"), "setting"),
+        (rec(205, image=np.zeros((4, 4), np.float32)), "uint8"),
+        (rec(206, answer={"x": float("nan")}), "JSON"),
+    ]
+    for bad, match in cases:
+        with pytest.raises(RecordError, match=match):
+            m.add([rec(300), bad], np.ones((2, 8)))  # a good record with it: neither is stored
+        assert len(m) == 24
+    with pytest.raises(RecordError, match="embeddings: expected shape"):
+        m.add([rec(300)], np.ones((1, 7)))
+    with pytest.raises(RecordError, match="not finite"):
+        m.add([rec(300)], np.full((1, 8), np.nan))
+    with pytest.raises(RecordError, match="twice"):
+        m.add([rec(300), rec(300)], np.ones((2, 8)))
+    assert m.content_hash() == before and "r300" not in m
+    assert len(list((tmp_path / "m" / "images").glob("*/*"))) == n_images
+    m.close()
+
+
+def test_opening_errors(tmp_path, mem):
+    path = tmp_path / "m"
+    with pytest.raises(MemoryStoreError, match="another process is writing"):
+        ExperientialMemory.open(path, mode="a")  # the fixture holds the writer lock
+    ro = ExperientialMemory.open(path)
+    with pytest.raises(MemoryStoreError, match="read-only"):
+        ro.add([rec(500)], np.ones((1, 8)))
+    ro.close()
+    mem.close()
+    with pytest.raises(MemoryStoreError, match="is not an experiential memory"):
+        ExperientialMemory.open(tmp_path)
+    with pytest.raises(MemoryStoreError, match="not an empty folder"):
+        ExperientialMemory.create(path, INFO)
+    with pytest.raises(EmbedderMismatchError):
+        ExperientialMemory.open_or_create(path, EmbedderInfo("x", 8))
+    db = sqlite3.connect(path / "memory.sqlite")
+    db.execute("UPDATE info SET value = '2' WHERE key = 'schema_version'")
+    db.commit()
+    db.close()
+    before = store_files(path)
+    for mode in ("r", "a"):
+        with pytest.raises(MemorySchemaError, match=r"memory.sqlite: schema version 2 is newer"):
+            ExperientialMemory.open(path, mode=mode)
+    assert store_files(path) == before
+
+
+def test_an_interrupted_append_leaves_the_committed_store(tmp_path, mem):
+    """Bytes past the committed count (an append killed before its commit) are ignored by
+    readers and dropped by the next writer."""
+    h = mem.content_hash()
+    mem.close()
+    path = tmp_path / "m"
+    with open(path / "embeddings.f32", "ab") as f:
+        f.write(np.ones(8 * 3, np.float32).tobytes())
+    with open(path / "columns.i32", "ab") as f:
+        f.write(b"\x07" * 13)
+    r = ExperientialMemory.open(path)
+    assert len(r) == 24 and r.content_hash() == h
+    r.close()
+    w = ExperientialMemory.open(path, mode="a")
+    assert (path / "embeddings.f32").stat().st_size == 24 * 8 * 4
+    w.add([rec(99)], np.ones((1, 8)))
+    assert len(w) == 25 and w.get(24).uid == "r99"
+    np.testing.assert_array_equal(w.embeddings[24], np.ones(8))
+    assert w.column("room")[24] == w.codes("room")["room0"]
+    w.close()
+
+
+# ---- importers and the CLI -------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    from select2plan.cli import main
+
+    out = tmp_path_factory.mktemp("ds") / "tpv"
+    assert main(["synth", "tpv", "--frames", "6", "--rooms", "2", "--cameras", "1",
+                 "--out", str(out)]) == 0
+    return out
+
+
+def test_import_tpv_dataset(dataset, tmp_path):
+    from select2plan.envs import load_tpv_dataset
+
+    ds = load_tpv_dataset(dataset)
+    emb = get_embedder("classical")
+    with ExperientialMemory.create(tmp_path / "m", emb) as m:
+        rep = importers.build_memory(m, importers.records_from_tpv_dataset(dataset), emb)
+        assert (rep.added, rep.skipped, len(m)) == (len(ds), 0, len(ds))
+        for stored, src in zip(m.records(), ds, strict=True):
+            assert stored.answer["labels"] == list(src.ground_truth)
+            assert stored.labels == tuple(src.ground_truth)
+            assert stored.room == src.room and stored.source == src.source
+            assert stored.annotated_image and stored.annotated_image != stored.image
+        np.testing.assert_array_equal(m.image(m.get(0).image), ds.image(0))
+        np.testing.assert_allclose(m.embeddings[2], emb.embed([ds.image(2)])[0], atol=1e-6)
+        rep = importers.build_memory(m, importers.records_from_tpv_dataset(dataset), emb)
+        assert (rep.added, rep.skipped) == (0, len(ds))
+
+
+def write_video(path: Path, frames: list[np.ndarray], fps: float = 10.0) -> None:
+    h, w = frames[0].shape[:2]
+    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), fps, (w, h))
+    assert vw.isOpened()
+    for f in frames:
+        vw.write(f)
+    vw.release()
+
+
+def test_import_video_and_episodes(tmp_path, dataset):
+    from select2plan.envs import load_tpv_dataset
+
+    ds = load_tpv_dataset(dataset)
+    frames = [ds.image(i % len(ds)) for i in range(30)]
+    video = tmp_path / "clip.avi"
+    write_video(video, frames, fps=10)
+    (tmp_path / "labels.json").write_text(json.dumps({"frames": {"10": {"labels": [1, 2],
+                                                                        "explanation": "go"}}}))
+    recs = list(importers.records_from_video(video, every=0.5, labels=tmp_path / "labels.json",
+                                             room="web"))
+    assert [r.step for r in recs] == [0, 5, 10, 15, 20, 25]
+    assert recs[2].answer["labels"] == [1, 2] and recs[0].answer is None
+    assert "unlabelled" in recs[0].tags and recs[0].source == "online"
+    bad = tmp_path / "bad.mp4"
+    bad.write_bytes(b"this is not a video" * 100)
+    with pytest.raises(importers.ImportError_, match="bad.mp4"):
+        list(importers.records_from_video(bad))
+    with pytest.raises(importers.ImportError_, match="nothere.mp4"):
+        list(importers.records_from_video(tmp_path / "nothere.mp4"))
+
+    ep = tmp_path / "episodes" / "run1"
+    ep.mkdir(parents=True)
+    for i in range(3):
+        cv2.imwrite(str(ep / f"{i}.png"), frames[i])
+    kp = ds[0].keypoints.to_json() if ds[0].keypoints else None
+    (ep / "episode.json").write_text(json.dumps({
+        "setting": "tpv", "room": "lab", "source": "robot",
+        "steps": [{"frame": f"{i}.png", "labels": [1], "keypoints": kp, "explanation": "e"}
+                  for i in range(3)]}))
+    recs = list(importers.records_from_episodes(tmp_path / "episodes"))
+    assert [r.uid for r in recs] == ["episode:run1/0", "episode:run1/1", "episode:run1/2"]
+    emb = get_embedder("classical")
+    with ExperientialMemory.create(tmp_path / "m", emb) as m:
+        importers.build_memory(m, recs, emb)
+        assert len(m) == 3 and m.get(1).answer["labels"] == [1]
+        np.testing.assert_array_equal(m.image(m.get(2).image), frames[2])  # PNG bytes kept
+    (ep / "1.png").write_bytes(b"garbage")
+    with ExperientialMemory.create(tmp_path / "m2", emb) as m:
+        with pytest.raises(RecordError, match="1.png"):
+            importers.build_memory(m, importers.records_from_episodes(tmp_path / "episodes"),
+                                   emb, batch_size=1)
+        assert len(m) == 1  # the step before the bad one is kept, nothing half-stored
+
+
+def test_import_human_traversal(tmp_path, dataset):
+    from select2plan.envs import load_tpv_dataset
+
+    ds = load_tpv_dataset(dataset)
+    r0 = ds[0]
+    frames = [ds.image(0)] * 40
+    video = tmp_path / "walk.avi"
+    write_video(video, frames, fps=10)
+    mask_file = dataset / r0.floor_mask
+    kp = r0.keypoints
+    # the person walks from the robot's spot through two keypoints of the first rings
+    a = np.array([r0.robot.x, r0.robot.y])
+    b, c = kp.xy[kp.ring == 1][0], kp.xy[kp.ring == 2][0]
+    pts = [a + (b - a) * s for s in np.linspace(0, 1, 10)] + \
+          [b + (c - b) * s for s in np.linspace(0, 1, 10)[1:]]
+    with open(tmp_path / "track.csv", "w") as f:
+        f.write("t,x,y\n")
+        for i, p in enumerate(pts):
+            f.write(f"{i * 0.2},{p[0]},{p[1]}\n")
+    recs = list(importers.records_from_human_traversal(video, tmp_path / "track.csv", mask_file,
+                                                       ring_spacing=45, clearance=6, every=1.0))
+    assert recs and recs[0].source == "human"
+    first = recs[0]
+    assert first.labels[:2] == [int(kp.labels[kp.ring == 1][0]), int(kp.labels[kp.ring == 2][0])]
+    with pytest.raises(importers.ImportError_, match="track.csv"):
+        (tmp_path / "track.csv").write_text("a,b\n1,2\n")
+        list(importers.records_from_human_traversal(video, tmp_path / "track.csv", mask_file))
+
+
+def run_cli(*args: str, **kw) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "select2plan.cli", *args], capture_output=True,
+                          text=True, **kw)
+
+
+def test_cli_build_info_query(dataset, tmp_path):
+    out = tmp_path / "mem"
+    r = run_cli("memory", "build", "--from-dataset", str(dataset), "--embedder", "classical",
+                "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    assert "offline fallback" in r.stderr
+    assert json.loads(r.stdout.splitlines()[-1])["added"] == 12
+    r = run_cli("memory", "build", "--from-dataset", str(dataset), "--embedder", "classical",
+                "--out", str(out))
+    assert json.loads(r.stdout.splitlines()[-1]) == {"added": 0, "skipped": 12, "records": 12,
+                                                     "memory": str(out)}
+    info = json.loads(run_cli("memory", "info", str(out)).stdout)
+    assert info["records"] == 12 and info["dim"] > 0 and "offline-fallback" in info["embedder"]
+    frame = next((dataset / "frames").iterdir())
+    sheet = tmp_path / "sheet.png"
+    r = run_cli("memory", "query", str(out), str(frame), "--k", "4", "--scenario", "D",
+                "--room", "synth0-room00", "--sheet", str(sheet))
+    assert r.returncode == 0, r.stderr
+    picks = json.loads(r.stdout)["picks"]
+    assert len(picks) == 4 and all(p["room"] != "synth0-room00" for p in picks)
+    img = cv2.imread(str(sheet))
+    assert img is not None and img.shape[1] >= 4 * 200
+    # errors exit 2 with a message naming the problem
+    r = run_cli("memory", "info", str(tmp_path))
+    assert r.returncode == 2 and "is not an experiential memory" in r.stderr
+    r = run_cli("memory", "query", str(out), str(tmp_path / "none.png"))
+    assert r.returncode == 2 and "none.png" in r.stderr
+    r = run_cli("memory", "build", "--out", str(out), "--embedder", "classical")
+    assert r.returncode == 2 and "exactly one of" in r.stderr
+
+
+def test_killing_a_build_never_corrupts_the_memory(dataset, tmp_path):
+    """kill -9 a `memory build` at random moments: the store always reopens, `info` works,
+    and re-running completes it with every record exactly once."""
+    from select2plan.envs import load_tpv_dataset
+
+    n = len(load_tpv_dataset(dataset))
+    out = tmp_path / "mem"
+    cmd = [sys.executable, "-m", "select2plan.cli", "memory", "build", "--from-dataset",
+           str(dataset), "--embedder", "classical", "--out", str(out), "--batch-size", "1"]
+    rng = np.random.default_rng(7)
+    counts = []
+    for _ in range(8):
+        p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        time.sleep(float(rng.uniform(0.3, 1.6)))
+        p.send_signal(signal.SIGKILL)
+        p.wait(timeout=30)
+        if (out / "memory.sqlite").exists():
+            with ExperientialMemory.open(out) as m:
+                info = m.info()
+                counts.append(info["records"])
+                uids = [r.uid for r in m.records()]
+                assert len(uids) == len(set(uids)) == info["records"] <= n
+                assert m.embeddings.shape == (info["records"], info["dim"])
+    assert counts, "the build never started within the kill windows"
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    emb = get_embedder("classical")
+    with ExperientialMemory.open(out) as m:
+        uids = [r.uid for r in m.records()]
+        assert len(uids) == n == len(set(uids))
+        ds = load_tpv_dataset(dataset)
+        by_uid = {f"tpv-dataset:{dataset.name}/{rec.id}": i for i, rec in enumerate(ds)}
+        for row, uid in enumerate(uids):  # every vector belongs to its record
+            np.testing.assert_allclose(m.embeddings[row], emb.embed([ds.image(by_uid[uid])])[0],
+                                       atol=1e-5)
+    assert os.path.exists(out / "lock")
