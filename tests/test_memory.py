@@ -436,3 +436,17 @@ def test_killing_a_build_never_corrupts_the_memory(dataset, tmp_path):
             np.testing.assert_allclose(m.embeddings[row], emb.embed([ds.image(by_uid[uid])])[0],
                                        atol=1e-5)
     assert os.path.exists(out / "lock")
+
+
+def test_cli_export_qdrant(tmp_path):
+    from select2plan.cli import main
+    from select2plan.memory import QdrantMemory
+
+    with ExperientialMemory.create(tmp_path / "m", INFO) as m:
+        m.add([rec(i) for i in range(6)], np.random.default_rng(1).standard_normal((6, 8)))
+    args = ["memory", "export-qdrant", str(tmp_path / "m"), "--path", str(tmp_path / "q"),
+            "--collection", "c"]
+    assert main(args) == 0 and main(args) == 0  # the second run adds nothing
+    with QdrantMemory(str(tmp_path / "q"), "c", embedder=INFO, create=False) as q:
+        assert len(q) == 6 and q.get("r4").room == "room1"
+    assert main(["memory", "export-qdrant", str(tmp_path / "m")]) == 2

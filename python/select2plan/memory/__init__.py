@@ -33,6 +33,8 @@ _LAZY = {
     "Retrieved": "sampler",
     "Sampler": "sampler",
     "contact_sheet": "sampler",
+    "QdrantMemory": "qdrant",
+    "export_to_qdrant": "qdrant",
 }
 
 __all__ = sorted(_LAZY)

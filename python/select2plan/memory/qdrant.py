@@ -16,8 +16,9 @@ path is kept as that path string, and one given as an array or bytes becomes the
 name (the pixels are not stored anywhere: keep them yourself). ``row`` is the record's row in the
 embedded memory it was exported from (or its insertion order for direct adds, unique with one
 writer at a time), so :class:`~select2plan.memory.filters.Filter`'s ``exclude_rows`` works too.
-The embedder identity (id, dim, preprocessing) is kept in the collection's metadata (Qdrant >=
-1.16) and checked on open and on every query: a different one raises
+The embedder identity (id, dim, preprocessing) is kept in the collection's metadata (so the server
+must be recent enough to keep collection metadata; the native MMR query itself needs Qdrant 1.15+)
+and checked on open and on every query: a different one raises
 :class:`~select2plan.memory.store.EmbedderMismatchError`.
 
 **MMR differs from select2plan's.** :meth:`QdrantMemory.mmr` runs Qdrant's own MMR
@@ -25,11 +26,14 @@ The embedder identity (id, dim, preprocessing) is kept in the collection's metad
 ``diversity`` is ``1 - lambda_``. Qdrant first takes the ``candidates_limit`` nearest neighbours
 that pass the filter (default ``max(100, 10 * k)``) and re-ranks only that pool, whereas
 :func:`select2plan.mmr` is exact over every candidate of the memory: with a pool smaller than the
-filtered memory the picks can differ. With a pool covering the whole filtered memory the greedy
-rule is the same (``lambda_ * rel - (1 - lambda_) * max sim to the picked``), except that Qdrant
-always takes the most relevant point first (select2plan, at ``lambda_ = 0``, takes the lowest
-row, every score being 0) and breaks exact ties differently. The returned scores are Qdrant's
-(qdrant-client 1.20 local mode: the cosine similarity of each pick to the query), not MMR scores.
+filtered memory the picks can differ (measured with 2000 random 16-d unit vectors, k = 10, the
+default pool of 100: the same picks as select2plan for ``lambda_`` 0.7 and 0.9 in 20/20 queries,
+for 0.3 and 0.5 in 0/20, as low ``lambda_`` reaches beyond the 100 nearest). With a pool
+covering the whole filtered memory the greedy rule is the same
+(``lambda_ * rel - (1 - lambda_) * max sim to the picked``), except that Qdrant always takes the
+most relevant point first (select2plan, at ``lambda_ = 0``, takes the lowest row, every score
+being 0) and breaks exact ties differently. The returned scores are Qdrant's (qdrant-client 1.20
+local mode: the cosine similarity of each pick to the query), not MMR scores.
 
 qdrant-client is imported only when a function here is called (``pip install
 "select2plan[qdrant]"``); ``import select2plan.memory`` does not need it.
@@ -280,7 +284,7 @@ class QdrantMemory:
         if not isinstance(meta, Mapping) or "embedder" not in meta:
             raise MemoryStoreError(
                 f"{self._where()}: is not a select2plan memory (no {_META_KEY!r} collection "
-                "metadata; needs a Qdrant server >= 1.16)")
+                "metadata; or a Qdrant server too old to keep collection metadata)")
         version = int(meta.get("schema_version", 0))
         if version > QDRANT_SCHEMA_VERSION:
             raise MemoryStoreError(f"{self._where()}: schema version {version} is newer than "

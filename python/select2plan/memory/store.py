@@ -23,6 +23,7 @@ from __future__ import annotations
 import fcntl
 import hashlib
 import json
+import numbers
 import os
 import sqlite3
 from collections.abc import Iterable, Iterator, Mapping, Sequence
@@ -487,7 +488,8 @@ class ExperientialMemory:
                 fresh.append((i, rec))
         if not fresh:
             return out
-        prepared = [self._prepare(rec) for _, rec in fresh]
+        cache: dict[int, tuple[bytes, str]] = {}  # id(image object) -> encoded, this call
+        prepared = [self._prepare(rec, cache) for _, rec in fresh]
         # 1. images (content-addressed, idempotent)
         for p in prepared:
             for data, ref in p["images"]:
@@ -517,7 +519,8 @@ class ExperientialMemory:
             db.executemany(
                 "INSERT INTO records VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 [(n0 + j, rec.uid, rec.setting, rec.room, rec.camera, rec.source, rec.episode,
-                  rec.step, p["image"], p["annotated"], p["data"])
+                  None if rec.step is None else int(rec.step), p["image"], p["annotated"],
+                  p["data"])
                  for j, ((_, rec), p) in enumerate(zip(fresh, prepared, strict=True))])
             db.execute("UPDATE info SET value = ? WHERE key = 'count'",
                        (str(n0 + len(fresh)),))
@@ -531,7 +534,7 @@ class ExperientialMemory:
             out[i] = n0 + j
         return out
 
-    def _prepare(self, rec: Record) -> dict[str, Any]:
+    def _prepare(self, rec: Record, cache: dict[int, tuple[bytes, str]]) -> dict[str, Any]:
         """Validate and encode one record (no writes)."""
         if rec.setting not in SETTINGS:
             raise RecordError(f"record {rec.uid!r}: setting must be one of {SETTINGS}, got "
@@ -542,7 +545,8 @@ class ExperientialMemory:
         for name in ("room", "camera", "episode"):
             if not isinstance(getattr(rec, name), str):
                 raise RecordError(f"record {rec.uid!r}: {name} must be a string")
-        if rec.step is not None and not isinstance(rec.step, int):
+        if rec.step is not None and (isinstance(rec.step, bool)
+                                     or not isinstance(rec.step, numbers.Integral)):
             raise RecordError(f"record {rec.uid!r}: step must be an int or None")
         _check_labels(rec)
         images = []
@@ -551,8 +555,11 @@ class ExperientialMemory:
             if img is None:
                 refs.append(None)
                 continue
-            data, ext = _encode_image(img, f"record {rec.uid!r}: {what}")
-            ref = f"{hashlib.sha256(data).hexdigest()}.{ext}"
+            hit = cache.get(id(img))
+            if hit is None:
+                data, ext = _encode_image(img, f"record {rec.uid!r}: {what}")
+                hit = cache[id(img)] = (data, f"{hashlib.sha256(data).hexdigest()}.{ext}")
+            data, ref = hit
             images.append((data, ref))
             refs.append(ref)
         if refs[0] is None:
