@@ -11,9 +11,7 @@ transformers) are imported on first use, e.g. ``select2plan.embedders.SwinEmbedd
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
-
+from select2plan._lazy import lazy_attributes
 from select2plan.embedders.base import (
     SWIN_DEFAULT_MODEL,
     Embedder,
@@ -37,15 +35,4 @@ __all__ = [
     "get_embedder",
 ]
 
-
-def __getattr__(name: str) -> Any:
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_attributes(__name__, _LAZY, globals())

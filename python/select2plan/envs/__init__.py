@@ -6,8 +6,7 @@ that adapters with heavy optional dependencies can live next to them without slo
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from select2plan._lazy import lazy_attributes
 
 _LAZY = {
     # synthetic world
@@ -51,13 +50,4 @@ _LAZY = {
 
 __all__ = sorted(_LAZY)
 
-
-def __getattr__(name: str) -> Any:
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module 'select2plan.envs' has no attribute {name!r}")
-    return getattr(importlib.import_module(f"select2plan.envs.{module}"), name)
-
-
-def __dir__() -> list[str]:
-    return __all__
+__getattr__, __dir__ = lazy_attributes(__name__, _LAZY, globals())

@@ -10,8 +10,7 @@ machine. Names load lazily.
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from select2plan._lazy import lazy_attributes
 
 _LAZY = {
     "COLUMNS": "store",
@@ -39,13 +38,4 @@ _LAZY = {
 
 __all__ = sorted(_LAZY)
 
-
-def __getattr__(name: str) -> Any:
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module 'select2plan.memory' has no attribute {name!r}")
-    return getattr(importlib.import_module(f"select2plan.memory.{module}"), name)
-
-
-def __dir__() -> list[str]:
-    return __all__
+__getattr__, __dir__ = lazy_attributes(__name__, _LAZY, globals())

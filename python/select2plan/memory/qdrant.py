@@ -58,15 +58,14 @@ from select2plan.memory.store import (
     SETTINGS,
     SOURCES,
     EmbedderInfo,
-    EmbedderMismatchError,
     ExperientialMemory,
     MemoryStoreError,
     Record,
     RecordError,
     StoredRecord,
-    _canonical,
     _check_labels,
     _encode_image,
+    require_same_embedder,
 )
 
 if TYPE_CHECKING:
@@ -297,18 +296,7 @@ class QdrantMemory:
         self._compare(self._stored_embedder(), self.embedder)
 
     def _compare(self, mine: EmbedderInfo, other: EmbedderInfo) -> None:
-        problems = []
-        if other.id != mine.id:
-            problems.append(f"id {other.id!r} != {mine.id!r}")
-        if other.dim != mine.dim:
-            problems.append(f"dim {other.dim} != {mine.dim}")
-        if _canonical(dict(other.preprocessing)) != _canonical(dict(mine.preprocessing)):
-            problems.append("preprocessing differs")
-        if problems:
-            raise EmbedderMismatchError(
-                f"{self._where()}: was built with embedder {mine.id!r} (dim {mine.dim}); the "
-                f"query embedder differs ({'; '.join(problems)}). Rebuild the collection with "
-                "this embedder or query with the collection's.")
+        require_same_embedder(mine, other, where=self._where(), what="collection")
 
     def check_embedder(self, embedder: EmbedderInfo | Any) -> None:
         """Raise :class:`EmbedderMismatchError` unless ``embedder`` is the collection's."""

@@ -605,20 +605,7 @@ class ExperientialMemory:
 
     def check_embedder(self, embedder: EmbedderInfo | Any) -> None:
         """Raise :class:`EmbedderMismatchError` unless ``embedder`` is the memory's."""
-        other = embedder if isinstance(embedder, EmbedderInfo) else EmbedderInfo.of(embedder)
-        mine = self.embedder
-        problems = []
-        if other.id != mine.id:
-            problems.append(f"id {other.id!r} != {mine.id!r}")
-        if other.dim != mine.dim:
-            problems.append(f"dim {other.dim} != {mine.dim}")
-        if _canonical(dict(other.preprocessing)) != _canonical(dict(mine.preprocessing)):
-            problems.append("preprocessing differs")
-        if problems:
-            raise EmbedderMismatchError(
-                f"{self.path}: was built with embedder {mine.id!r} (dim {mine.dim}); the query "
-                f"embedder differs ({'; '.join(problems)}). Rebuild the memory with this "
-                "embedder or query with the memory's.")
+        require_same_embedder(self.embedder, embedder, where=str(self.path), what="memory")
 
     def info(self) -> dict[str, Any]:
         """A JSON summary: records, embedder, dim, counts per setting/source/room."""
@@ -651,6 +638,25 @@ class ExperientialMemory:
         for start in range(0, len(emb), 65536):
             h.update(np.ascontiguousarray(emb[start:start + 65536]).tobytes())
         return h.hexdigest()
+
+
+def require_same_embedder(mine: EmbedderInfo, embedder: EmbedderInfo | Any, *, where: str,
+                          what: str) -> None:
+    """Raise :class:`EmbedderMismatchError` unless ``embedder`` has ``mine``'s id, dim and
+    preprocessing (``where`` / ``what`` name the store in the message)."""
+    other = embedder if isinstance(embedder, EmbedderInfo) else EmbedderInfo.of(embedder)
+    problems = []
+    if other.id != mine.id:
+        problems.append(f"id {other.id!r} != {mine.id!r}")
+    if other.dim != mine.dim:
+        problems.append(f"dim {other.dim} != {mine.dim}")
+    if _canonical(dict(other.preprocessing)) != _canonical(dict(mine.preprocessing)):
+        problems.append("preprocessing differs")
+    if problems:
+        raise EmbedderMismatchError(
+            f"{where}: was built with embedder {mine.id!r} (dim {mine.dim}); the query embedder "
+            f"differs ({'; '.join(problems)}). Rebuild the {what} with this embedder or query "
+            f"with the {what}'s.")
 
 
 def _migrate(db: sqlite3.Connection, version: int) -> None:
