@@ -327,7 +327,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args))
-    except ValueError as e:
+    except (ValueError, OSError, ImportError) as e:  # bad input, missing file/model, extra
         print(f"select2plan: error: {e}", file=sys.stderr)
         return 2
 
