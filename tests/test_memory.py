@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
+import gc
 import json
 import os
-import signal
 import sqlite3
 import subprocess
 import sys
@@ -411,11 +411,32 @@ def test_killing_a_build_never_corrupts_the_memory(dataset, tmp_path):
            str(dataset), "--embedder", "classical", "--out", str(out), "--batch-size", "1"]
     rng = np.random.default_rng(7)
     counts = []
-    for _ in range(8):
+
+    def committed() -> int:
+        """Records committed so far, read by a concurrent reader (0 before the memory exists)."""
+        if not (out / "memory.sqlite").exists():
+            return 0
+        with ExperientialMemory.open(out) as m:
+            return len(m)
+
+    # Kills are placed by progress, not by wall-clock time, so they land mid-build on a fast
+    # machine as on a loaded one: the first at a random moment of start-up / creation, then each
+    # after one or two more records were committed (a reader polling while the writer appends).
+    for it in range(8):
         p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        time.sleep(float(rng.uniform(0.3, 1.6)))
-        p.send_signal(signal.SIGKILL)
-        p.wait(timeout=30)
+        try:
+            if it == 0:
+                time.sleep(float(rng.uniform(0.0, 0.5)))
+            else:
+                target = min(n - 1, (counts[-1] if counts else 0) + int(rng.integers(1, 3)))
+                deadline = time.monotonic() + 120
+                while p.poll() is None and committed() < target:
+                    assert time.monotonic() < deadline, "the build made no progress in 120 s"
+                    time.sleep(0.005)
+                time.sleep(float(rng.uniform(0.0, 0.03)))  # somewhere inside the next append
+        finally:
+            p.kill()
+            p.wait(timeout=60)
         if (out / "memory.sqlite").exists():
             with ExperientialMemory.open(out) as m:
                 info = m.info()
@@ -423,7 +444,7 @@ def test_killing_a_build_never_corrupts_the_memory(dataset, tmp_path):
                 uids = [r.uid for r in m.records()]
                 assert len(uids) == len(set(uids)) == info["records"] <= n
                 assert m.embeddings.shape == (info["records"], info["dim"])
-    assert counts, "the build never started within the kill windows"
+    assert counts and any(c < n for c in counts), f"no kill interrupted the build: {counts}"
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     emb = get_embedder("classical")
@@ -450,3 +471,217 @@ def test_cli_export_qdrant(tmp_path):
     with QdrantMemory(str(tmp_path / "q"), "c", embedder=INFO, create=False) as q:
         assert len(q) == 6 and q.get("r4").room == "room1"
     assert main(["memory", "export-qdrant", str(tmp_path / "m")]) == 2
+
+
+# ---- review regressions: crash windows, odd paths, bad input ---------------------------------
+
+
+def test_add_puts_every_row_of_a_batch_in_its_place(tmp_path):
+    rng = np.random.default_rng(3)
+    e = rng.standard_normal((10, 8)).astype(np.float32)
+    with ExperientialMemory.create(tmp_path / "m", INFO) as m:
+        m.add([rec(0)], e[0])
+        rows = m.add([rec(i) for i in range(10)], e)  # r0 stored already: skipped
+        assert rows == list(range(10))
+        np.testing.assert_array_equal(m.embeddings, e)
+        rooms = {v: k for k, v in m.codes("room").items()}
+        assert [rooms[int(c)] for c in m.column("room")] == [f"room{i % 3}" for i in range(10)]
+
+
+class _CommitThenInterrupt:
+    """A connection whose COMMIT succeeds and is then interrupted (Ctrl-C right after it)."""
+
+    def __init__(self, db):
+        self.db = db
+
+    def execute(self, sql, *a):
+        out = self.db.execute(sql, *a)
+        if sql == "COMMIT":
+            raise KeyboardInterrupt
+        return out
+
+    def __getattr__(self, name):
+        return getattr(self.db, name)
+
+
+def test_an_interrupt_after_the_commit_never_overwrites_committed_rows(tmp_path):
+    m = ExperientialMemory.create(tmp_path / "m", INFO)
+    m.add([rec(0)], np.full(8, 1.0))
+    real = m._db
+    m._db = _CommitThenInterrupt(real)
+    with pytest.raises(KeyboardInterrupt):
+        m.add([rec(1)], np.full(8, 2.0))
+    m._db = real
+    assert len(m) == 2 and "r1" in m  # it was committed
+    assert m.add([rec(2, room="new-room")], np.full(8, 3.0)) == [2]
+    np.testing.assert_array_equal(m.embeddings[:, 0], [1.0, 2.0, 3.0])
+    assert m.column("room")[2] == m.codes("room")["new-room"]
+    m.close()
+    with ExperientialMemory.open(tmp_path / "m") as r:
+        np.testing.assert_array_equal(r.embeddings[:, 0], [1.0, 2.0, 3.0])
+        assert [x.uid for x in r.records()] == ["r0", "r1", "r2"]
+
+
+def test_a_create_killed_half_way_can_be_created_again(tmp_path):
+    p = tmp_path / "m"
+    p.mkdir()
+    half = sqlite3.connect(p / "memory.sqlite.tmp")
+    half.execute("CREATE TABLE info (key TEXT PRIMARY KEY, value TEXT NOT NULL)")
+    half.commit()
+    half.close()
+    (p / "embeddings.f32").touch()
+    (p / "lock").touch()
+    with ExperientialMemory.open_or_create(p, INFO) as m:
+        m.add([rec(1)], np.ones(8))
+    with ExperientialMemory.open(p) as m:
+        assert len(m) == 1
+    q = tmp_path / "other"
+    q.mkdir()
+    (q / "notes.txt").write_text("mine")
+    with pytest.raises(MemoryStoreError, match="not an empty folder"):
+        ExperientialMemory.create(q, INFO)
+
+
+@pytest.mark.parametrize("name", ["a#1", "b%41c", "what?", "sp ace"])
+def test_memory_folders_with_uri_characters(tmp_path, name):
+    with ExperientialMemory.create(tmp_path / name, INFO) as m:
+        m.add([rec(1)], np.ones(8))
+    with ExperientialMemory.open(tmp_path / name) as m:
+        assert len(m) == 1 and m.get(0).uid == "r1"
+    assert sorted(x.name for x in tmp_path.iterdir()) == [name]
+
+
+def test_a_zero_embedding_is_refused(tmp_path):
+    with ExperientialMemory.create(tmp_path / "m", INFO) as m:
+        with pytest.raises(RecordError, match=r"row 1 \(record 'r2'\) is a zero vector"):
+            m.add([rec(1), rec(2)], np.array([[1.0] * 8, [0.0] * 8]))
+        assert len(m) == 0
+        with pytest.raises(RecordError, match=r"records\[0\]: expected a Record"):
+            m.add([object()], np.full((1, 8), np.nan))
+
+
+def test_a_failing_migration_leaves_the_old_version(tmp_path, monkeypatch):
+    from select2plan.memory import store
+
+    with ExperientialMemory.create(tmp_path / "m", INFO):
+        pass
+    db = sqlite3.connect(tmp_path / "m" / "memory.sqlite")
+    db.execute("UPDATE info SET value = '0' WHERE key = 'schema_version'")
+    db.commit()
+    db.close()
+
+    def half_done(conn):
+        conn.execute("CREATE TABLE extra (x)")
+        raise RuntimeError("disk on fire")
+
+    monkeypatch.setitem(store._MIGRATIONS, 0, half_done)
+    with pytest.raises(RuntimeError, match="disk on fire"):
+        ExperientialMemory.open(tmp_path / "m", mode="a")
+    db = sqlite3.connect(tmp_path / "m" / "memory.sqlite")
+    assert db.execute("SELECT value FROM info WHERE key = 'schema_version'").fetchone() == ("0",)
+    assert db.execute("SELECT name FROM sqlite_master WHERE name = 'extra'").fetchone() is None
+    db.close()
+
+
+def test_durable_image_writes_sync_their_folder(tmp_path, monkeypatch):
+    from select2plan.memory import store
+
+    synced = []
+    real = store._fsync_dir
+    monkeypatch.setattr(store, "_fsync_dir", lambda p: (synced.append(Path(p)), real(p)))
+    with ExperientialMemory.create(tmp_path / "m", INFO) as m:
+        m.add([rec(1)], np.ones(8))
+        img = m.image_path(m.get(0).image)
+    assert img.parent in synced and img.parent.parent in synced
+
+
+def test_read_only_media(tmp_path):
+    """A memory on a read-only filesystem (no -shm can be created) opens for reading."""
+    import shutil
+
+    if os.geteuid() != 0:
+        pytest.skip("needs root to mount a read-only tmpfs")
+    with ExperientialMemory.create(tmp_path / "m", INFO) as m:
+        m.add([rec(1), rec(2)], np.ones((2, 8)))
+    mnt = tmp_path / "ro"
+    mnt.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "tmpfs", str(mnt)],
+                      capture_output=True).returncode != 0:
+        pytest.skip("cannot mount a tmpfs here")
+    try:
+        shutil.copytree(tmp_path / "m", mnt / "m")
+        assert not (mnt / "m" / "memory.sqlite-shm").exists()
+        subprocess.run(["mount", "-o", "remount,ro", str(mnt)], check=True)
+        with ExperientialMemory.open(mnt / "m") as r:
+            assert len(r) == 2 and [x.uid for x in r.records()] == ["r1", "r2"]
+            np.testing.assert_array_equal(np.array(r.embeddings), np.ones((2, 8)))
+        del r
+        gc.collect()  # drop the memory maps before unmounting
+    finally:
+        subprocess.run(["umount", "-l", str(mnt)], check=False)
+
+
+def test_filter_values_given_as_one_string(mem):
+    rooms = np.array([r.room for r in mem.records()])
+    np.testing.assert_array_equal(Filter(exclude_rooms="room2").mask(mem), rooms != "room2")
+    np.testing.assert_array_equal(Filter(rooms="room1").mask(mem), rooms == "room1")
+    np.testing.assert_array_equal(Filter(exclude_rows=3).mask(mem), np.arange(24) != 3)
+    with pytest.raises(ValueError, match="^filter: sources"):
+        Filter(sources=5.0)
+
+
+def test_sampler_edge_cases(tmp_path, mem):
+    s = Sampler(mem, FixedEmbedder(), k=30, lambda_=0.5)
+    qv = np.arange(1, 9, dtype=np.float32)
+    picks = s.sample(query_vector=qv)  # k > candidates: every record, in MMR order
+    rows, _ = select2plan.mmr(np.asarray(mem.embeddings), qv, 30, 0.5)
+    assert [p.row for p in picks] == rows.tolist() and len(picks) == 24
+    assert s.sample(query_vector=qv, filter=Filter(rooms=("nowhere",))) == []
+    with ExperientialMemory.create(tmp_path / "empty", INFO) as empty:
+        assert Sampler(empty, FixedEmbedder(), index=True).sample(query_vector=qv) == []
+
+
+def test_importers_refuse_malformed_labels_clearly(tmp_path):
+    ep = tmp_path / "eps" / "run1"
+    ep.mkdir(parents=True)
+    cv2.imwrite(str(ep / "0.png"), np.zeros((8, 8, 3), np.uint8))
+    for bad in ({"labels": 3}, {"labels": ["a"]}, {"labels": [1], "dangerous": 5}):
+        (ep / "episode.json").write_text(json.dumps({"steps": [{"frame": "0.png", **bad}]}))
+        with pytest.raises(importers.ImportError_, match=r"episode.json: step 0: "):
+            list(importers.records_from_episodes(tmp_path / "eps"))
+    (ep / "episode.json").write_bytes(b"\xff\xfe\x00garbage")
+    with pytest.raises(importers.ImportError_, match="episode.json"):
+        list(importers.records_from_episodes(tmp_path / "eps"))
+    labels = tmp_path / "labels.json"
+    for bad in ({"3": [1, 2]}, {"3": {"labels": 4}}):
+        labels.write_text(json.dumps({"frames": bad}))
+        with pytest.raises(importers.ImportError_, match="labels.json: frame 3"):
+            importers._labels_file(labels)
+    track = tmp_path / "track.csv"
+    track.write_bytes(b"t,x,y\n0,1,\x002\n")
+    with pytest.raises(importers.ImportError_, match="track.csv"):
+        importers.read_track(track)
+
+
+def test_labels_along_track_refuses_a_zero_ring_spacing():
+    kp = select2plan.concentric_keypoints(np.ones((50, 50), np.uint8), (25, 25), ring_spacing=10)
+    track = np.array([[25.0, 25.0], [40.0, 25.0]])
+    with pytest.raises(ValueError, match="^ring_spacing"):
+        importers.labels_along_track(kp, track, ring_spacing=0)  # used to loop forever
+
+
+def test_video_labels_off_the_sampling_grid_are_kept(tmp_path):
+    frames = [np.full((16, 16, 3), 10 * i, np.uint8) for i in range(12)]
+    video = tmp_path / "clip.avi"
+    write_video(video, frames, fps=10)
+    labels = tmp_path / "labels.json"
+    labels.write_text(json.dumps({"frames": {"7": {"labels": [1]}, "40": {"labels": [2]}}}))
+    with pytest.warns(UserWarning, match=r"frames \[40\] were not imported"):
+        recs = list(importers.records_from_video(video, every=0.5, labels=labels))
+    assert [r.step for r in recs] == [0, 5, 7, 10] and recs[2].labels == [1]
+
+
+def test_build_counts_a_repeated_uid_as_skipped(tmp_path):
+    with ExperientialMemory.create(tmp_path / "m", INFO) as m:
+        rep = importers.build_memory(m, [rec(1), rec(2), rec(1)], FixedEmbedder(), batch_size=8)
+        assert (rep.added, rep.skipped, len(m)) == (2, 1, 2)

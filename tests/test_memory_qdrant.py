@@ -118,6 +118,7 @@ def test_scenario_filters_match_the_embedded_mask(embedded, qmem, scenario):
     Filter(setting="fpv", exclude_rows=(9, 19)),
     Filter(sources=("human", "online"), exclude_rooms=("room0",), exclude_episodes=("ep1", "")),
     Filter(sources=()),
+    Filter(sources="human", exclude_rooms="room0"),  # one value as a bare string
 ])
 def test_other_filters_match_the_embedded_mask(embedded, qmem, f):
     allowed = set(np.flatnonzero(f.mask(embedded)).tolist())

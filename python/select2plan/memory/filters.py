@@ -35,6 +35,22 @@ class Filter:
     exclude_rows: tuple[int, ...] = ()
     none: bool = False  # zero-shot: nothing is a candidate
 
+    def __post_init__(self) -> None:
+        # a bare string is one value, not its characters: Filter(exclude_rooms="lab") must
+        # exclude the lab (iterating it would silently exclude rooms "l", "a" and "b")
+        for name in ("sources", "rooms", "cameras", "exclude_rooms", "exclude_episodes",
+                     "exclude_uids", "exclude_rows"):
+            v = getattr(self, name)
+            if v is None:
+                continue
+            if isinstance(v, str | int):
+                v = (v,)
+            try:
+                object.__setattr__(self, name, tuple(v))
+            except TypeError:
+                raise ValueError(f"filter: {name} must be a sequence of values, got {v!r}"
+                                 ) from None
+
     def mask(self, memory: ExperientialMemory) -> npt.NDArray[np.bool_]:
         """Boolean [len(memory)]: True where a record is a candidate."""
         n = len(memory)
@@ -100,7 +116,12 @@ def scenario_filter(scenario: str, query: QueryContext | None = None, *,
             raise ValueError("scenario: D excludes the query's room, so the query needs a room")
         return replace(f, exclude_rooms=(*f.exclude_rooms, q.room))
     if scenario == "H":
-        return replace(f, sources=("human",))
+        return replace(f, sources=_only(f.sources, "human"))
     if scenario == "O":
-        return replace(f, sources=("online",))
+        return replace(f, sources=_only(f.sources, "online"))
     raise ValueError(f"scenario: must be one of {', '.join(SCENARIOS)}, got {scenario!r}")
+
+
+def _only(sources: tuple[str, ...] | None, source: str) -> tuple[str, ...]:
+    """A scenario's source restriction intersected with a base filter's."""
+    return (source,) if sources is None or source in sources else ()

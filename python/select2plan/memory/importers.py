@@ -23,6 +23,7 @@ import csv
 import json
 import math
 import sys
+import warnings
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -54,6 +55,16 @@ def _tpv_answer(labels: Sequence[int], dangerous: Sequence[int],
                 explanation: str | None) -> dict[str, Any]:
     return {"labels": [int(v) for v in labels], "dangerous": [int(v) for v in dangerous],
             "explanation": explanation or ""}
+
+
+def _int_list(value: Any, what: str) -> list[int] | None:
+    """``value`` as a list of integer labels (None stays None), or an error naming ``what``."""
+    if value is None:
+        return None
+    if not isinstance(value, list) or not all(
+            isinstance(v, int) and not isinstance(v, bool) for v in value):
+        raise ImportError_(f"{what}: expected a list of integer labels, got {value!r}")
+    return list(value)
 
 
 # ---- TPV datasets ----------------------------------------------------------------------------
@@ -98,7 +109,7 @@ def records_from_episodes(path: str | Path) -> Iterator[Record]:
     for f in files:
         try:
             ep = json.loads(f.read_text())
-        except (OSError, json.JSONDecodeError) as e:
+        except (OSError, ValueError) as e:  # ValueError: JSONDecodeError, UnicodeDecodeError
             raise ImportError_(f"{f}: is not valid JSON ({e})") from None
         if not isinstance(ep, dict) or not isinstance(ep.get("steps"), list):
             raise ImportError_(f"{f}: needs an object with a 'steps' list")
@@ -108,10 +119,11 @@ def records_from_episodes(path: str | Path) -> Iterator[Record]:
                 raise ImportError_(f"{f}: step {i} needs a 'frame'")
             frame = f.parent / str(st["frame"])
             annotated = f.parent / str(st["annotated"]) if st.get("annotated") else None
-            labels = st.get("labels")
+            labels = _int_list(st.get("labels"), f"{f}: step {i}: labels")
+            dangerous = _int_list(st.get("dangerous", []), f"{f}: step {i}: dangerous")
             answer = st.get("answer")
             if answer is None and labels is not None:
-                answer = _tpv_answer(labels, st.get("dangerous", []), st.get("explanation"))
+                answer = _tpv_answer(labels, dangerous or [], st.get("explanation"))
             yield Record(
                 uid=f"episode:{f.parent.name}/{i}", setting=setting, image=frame,
                 annotated_image=annotated, room=str(ep.get("room", "")),
@@ -125,9 +137,11 @@ def records_from_episodes(path: str | Path) -> Iterator[Record]:
 # ---- videos ----------------------------------------------------------------------------------
 
 
-def video_frames(path: str | Path, *, every: float = 1.0
+def video_frames(path: str | Path, *, every: float = 1.0, also: Iterable[int] = ()
                  ) -> Iterator[tuple[int, float, npt.NDArray[np.uint8]]]:
-    """(frame index, time s, BGR frame) every ``every`` seconds of a video (OpenCV)."""
+    """(frame index, time s, BGR frame) every ``every`` seconds of a video (OpenCV), plus the
+    frames whose indices are in ``also`` (e.g. the labelled ones)."""
+    extra = {int(i) for i in also}
     import cv2
 
     p = Path(path)
@@ -149,7 +163,7 @@ def video_frames(path: str | Path, *, every: float = 1.0
             if not ok:
                 break
             decoded += 1
-            if index % step == 0:
+            if index % step == 0 or index in extra:
                 yield index, index / fps, frame
             index += 1
         if decoded == 0:
@@ -164,10 +178,19 @@ def _labels_file(path: str | Path | None) -> dict[int, dict[str, Any]]:
     p = Path(path)
     try:
         d = json.loads(p.read_text())
-        return {int(k): v for k, v in d["frames"].items()}
+        table = {int(k): v for k, v in d["frames"].items()}
     except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError, AttributeError) as e:
         raise ImportError_(f"{p}: expected {{\"frames\": {{\"<index>\": {{...}}}}}} ({e})"
                            ) from None
+    for index, v in table.items():
+        if not isinstance(v, dict):
+            raise ImportError_(f"{p}: frame {index}: expected an object such as "
+                               f"{{\"labels\": [3, 7]}}, got {v!r}")
+        if index < 0:
+            raise ImportError_(f"{p}: frame {index}: frame indices start at 0")
+        _int_list(v.get("labels"), f"{p}: frame {index}: labels")
+        _int_list(v.get("dangerous", []), f"{p}: frame {index}: dangerous")
+    return table
 
 
 def records_from_video(path: str | Path, *, every: float = 1.0,
@@ -177,7 +200,9 @@ def records_from_video(path: str | Path, *, every: float = 1.0,
     """Frames sampled every ``every`` s; labelled from ``labels`` where given, else unlabelled."""
     name = Path(path).name
     table = _labels_file(labels)
-    for index, t, frame in video_frames(path, every=every):
+    last = -1
+    for index, t, frame in video_frames(path, every=every, also=table):  # labelled frames too
+        last = index
         lab = table.get(index, {})
         answer = lab.get("answer")
         if answer is None and "labels" in lab:
@@ -190,6 +215,10 @@ def records_from_video(path: str | Path, *, every: float = 1.0,
                      labels=lab.get("labels"), episode=name, step=index,
                      tags=("video", f"t={t:.3f}") if answer else ("video", f"t={t:.3f}",
                                                                     "unlabelled"))
+    beyond = sorted(i for i in table if i > last)
+    if beyond:  # labels the user wrote that no frame of the video carries: say so
+        warnings.warn(f"{labels}: labels for frames {beyond[:5]} were not imported: {path} "
+                      f"has only {last + 1} decodable frames", stacklevel=2)
 
 
 # ---- human traversals ------------------------------------------------------------------------
@@ -201,7 +230,7 @@ def read_track(path: str | Path) -> npt.NDArray[np.float64]:
     try:
         with open(p, newline="") as f:
             rows = [(float(r["t"]), float(r["x"]), float(r["y"])) for r in csv.DictReader(f)]
-    except (OSError, KeyError, TypeError, ValueError) as e:
+    except (OSError, KeyError, TypeError, ValueError, csv.Error) as e:
         raise ImportError_(f"{p}: expected a CSV with columns t,x,y ({e})") from None
     a = np.asarray(rows, dtype=np.float64).reshape(-1, 3)
     if len(a) < 2 or not np.isfinite(a).all():
@@ -215,6 +244,9 @@ def labels_along_track(keypoints: Any, track_xy: npt.NDArray[np.float64], *,
     """The keypoint labels a traversal passes: for ring j = 1, 2, ... the first track point at
     least ``j * ring_spacing`` from the start, snapped to the nearest keypoint (within ``snap``,
     default one ring spacing); consecutive repeats dropped; at most ``horizon`` labels."""
+    if not (math.isfinite(ring_spacing) and ring_spacing > 0):
+        # j * ring_spacing would never pass the track's end: the loop would not stop
+        raise ValueError(f"ring_spacing: must be a finite number > 0, got {ring_spacing}")
     if len(keypoints) == 0 or len(track_xy) < 2:
         return []
     snap = ring_spacing if snap is None else snap
@@ -317,8 +349,12 @@ def build_memory(memory: ExperientialMemory, records: Iterable[Record], embedder
         images = [_as_array(r.image, r.uid) for r in batch]
         vecs = np.asarray(embedder.embed(images), dtype=np.float32)
         for rec, vec in zip(batch, vecs, strict=True):
+            n = len(memory)
             memory.add([rec], vec[None])
-            report.added += 1
+            if len(memory) > n:
+                report.added += 1
+            else:  # the same uid earlier in this batch
+                report.skipped += 1
         batch.clear()
 
     for rec in records:

@@ -527,22 +527,25 @@ def export_to_qdrant(memory: ExperientialMemory, target: Any, collection: str, *
     if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
         raise ValueError(f"batch_size: must be an integer >= 1, got {batch_size!r}")
     qm = QdrantMemory(target, collection, embedder=memory.embedder, **client_kwargs)
-    total = len(memory)
-    emb = memory.embeddings
-    added = 0
-    for start in range(0, total, batch_size):
-        stop = min(start + batch_size, total)
-        recs = list(memory.records(range(start, stop)))
-        ids = [point_id(r.uid) for r in recs]
-        have = qm._existing(ids)
-        keep = [j for j, pid in enumerate(ids) if pid not in have]
-        if keep:
-            vecs = qm._check_embeddings(np.asarray(emb[start:stop])[keep],
-                                        [recs[j].uid for j in keep])
-            qm._upsert([ids[j] for j in keep], vecs, [_payload_of_stored(recs[j]) for j in keep])
-            added += len(keep)
-        if progress is not None:
-            progress(stop, total)
-    if isinstance(target, (str, Path)) and str(target) != ":memory:":
-        qm.close()  # a client we made (a local folder is locked while open); not the caller's
+    try:
+        total = len(memory)
+        emb = memory.embeddings
+        added = 0
+        for start in range(0, total, batch_size):
+            stop = min(start + batch_size, total)
+            recs = list(memory.records(range(start, stop)))
+            ids = [point_id(r.uid) for r in recs]
+            have = qm._existing(ids)
+            keep = [j for j, pid in enumerate(ids) if pid not in have]
+            if keep:
+                vecs = qm._check_embeddings(np.asarray(emb[start:stop])[keep],
+                                            [recs[j].uid for j in keep])
+                qm._upsert([ids[j] for j in keep], vecs,
+                           [_payload_of_stored(recs[j]) for j in keep])
+                added += len(keep)
+            if progress is not None:
+                progress(stop, total)
+    finally:
+        if isinstance(target, (str, Path)) and str(target) != ":memory:":
+            qm.close()  # a client we made (a local folder is locked while open); not the caller's
     return added

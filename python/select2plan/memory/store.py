@@ -26,6 +26,7 @@ import json
 import numbers
 import os
 import sqlite3
+import urllib.parse
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -189,6 +190,48 @@ def _check_labels(rec: Record) -> None:
                               f"(0..{max(known)})")
 
 
+def _unexpected_entries(p: Path) -> list[str]:
+    """Entries of ``p`` other than the leftovers of an interrupted create (empty files, an
+    empty images folder, the lock, the temporary database)."""
+    out = []
+    for e in p.iterdir():
+        if e.name in (_DB + ".tmp", _DB + ".tmp-journal", _LOCK):
+            continue
+        if e.name in (_EMB, _COLS) and e.is_file() and e.stat().st_size == 0:
+            continue
+        if e.name == _IMAGES and e.is_dir() and not any(e.iterdir()):
+            continue
+        out.append(e.name)
+    return out
+
+
+def _take_lock(p: Path) -> int:
+    """The writer lock of the memory folder ``p`` (an fd holding flock), or an error."""
+    try:
+        fd = os.open(p / _LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as e:
+        raise MemoryStoreError(f"{p}: cannot open the writer lock ({e.strerror})") from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        raise MemoryStoreError(f"{p}: another process is writing to this memory") from None
+    return fd
+
+
+def _connect(dbp: Path, mode: str, *, immutable: bool = False) -> sqlite3.Connection:
+    # the path is percent-encoded: '?', '#' and '%' in a folder name must not be read as URI
+    uri = (f"file:{urllib.parse.quote(str(dbp))}?mode={'ro' if mode == 'r' else 'rw'}"
+           + ("&immutable=1" if immutable else ""))
+    return sqlite3.connect(uri, uri=True, isolation_level=None, check_same_thread=False)
+
+
+def _read_only_media(p: Path) -> bool:
+    """True when SQLite cannot create ``p``'s -shm / -wal files and no WAL holds data."""
+    wal = p / (_DB + "-wal")
+    return not os.access(p, os.W_OK) and not (wal.exists() and wal.stat().st_size > 0)
+
+
 def _fsync_dir(path: Path) -> None:
     fd = os.open(path, os.O_RDONLY)
     try:
@@ -238,11 +281,27 @@ class ExperientialMemory:
         info = embedder if isinstance(embedder, EmbedderInfo) else EmbedderInfo.of(embedder)
         if not info.id or info.dim < 1:
             raise MemoryStoreError(f"embedder: needs an id and a dim >= 1, got {info}")
-        if p.exists() and (not p.is_dir() or any(p.iterdir())):
+        if p.exists() and (not p.is_dir() or _unexpected_entries(p)):
             raise MemoryStoreError(f"{p}: exists and is not an empty folder; use "
                                "ExperientialMemory.open to add to a memory")
         p.mkdir(parents=True, exist_ok=True)
+        lock_fd = _take_lock(p)
+        try:
+            # re-check under the lock: another process may have created it meanwhile
+            if _unexpected_entries(p):
+                raise MemoryStoreError(f"{p}: exists and is not an empty folder; use "
+                                       "ExperientialMemory.open to add to a memory")
+            cls._create_files(p, info, spec)
+        except BaseException:
+            os.close(lock_fd)
+            raise
+        return cls._open(p, "a", durable, lock_fd)  # releases the lock if it fails
+
+    @staticmethod
+    def _create_files(p: Path, info: EmbedderInfo, spec: str | None) -> None:
         tmp = p / (_DB + ".tmp")
+        for leftover in (tmp, p / (_DB + ".tmp-journal")):  # of a create killed mid-way
+            leftover.unlink(missing_ok=True)
         db = sqlite3.connect(tmp)
         db.executescript("""
             CREATE TABLE info (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -266,7 +325,6 @@ class ExperientialMemory:
         (p / _IMAGES).mkdir(exist_ok=True)
         os.replace(tmp, p / _DB)  # the memory exists once its database does
         _fsync_dir(p)
-        return cls.open(p, mode="a", durable=durable)
 
     @classmethod
     def open(cls, path: str | Path, *, mode: Literal["r", "a"] = "r",
@@ -278,22 +336,32 @@ class ExperientialMemory:
         dbp = p / _DB
         if not dbp.is_file():
             raise MemoryStoreError(f"{p}: is not an experiential memory (no {_DB})")
-        lock_fd = None
-        if mode == "a":
-            lock_fd = os.open(p / _LOCK, os.O_RDWR | os.O_CREAT, 0o644)
-            try:
-                fcntl.flock(lock_fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                os.close(lock_fd)
-                raise MemoryStoreError(f"{p}: another process is writing to this memory") from None
+        return cls._open(p, mode, durable, _take_lock(p) if mode == "a" else None)
+
+    @classmethod
+    def _open(cls, p: Path, mode: str, durable: bool,
+              lock_fd: int | None) -> ExperientialMemory:
+        dbp = p / _DB
+        db = None
         try:
-            uri = f"file:{dbp}?mode={'ro' if mode == 'r' else 'rw'}"
-            db = sqlite3.connect(uri, uri=True, isolation_level=None,
-                                 check_same_thread=False)
+            db = _connect(dbp, mode)
             try:
                 row = db.execute("SELECT value FROM info WHERE key = 'schema_version'").fetchone()
             except sqlite3.DatabaseError as e:
-                raise MemoryStoreError(f"{dbp}: is not a readable memory database ({e})") from None
+                if mode == "r" and _read_only_media(p):
+                    # a WAL database on a read-only folder without its -shm file: SQLite cannot
+                    # create the -shm, so read the (checkpointed) file as immutable instead
+                    db.close()
+                    db = _connect(dbp, mode, immutable=True)
+                    try:
+                        row = db.execute(
+                            "SELECT value FROM info WHERE key = 'schema_version'").fetchone()
+                    except sqlite3.DatabaseError as e2:
+                        raise MemoryStoreError(f"{dbp}: is not a readable memory database "
+                                               f"({e2})") from None
+                else:
+                    raise MemoryStoreError(f"{dbp}: is not a readable memory database ({e})"
+                                           ) from None
             version = int(row[0]) if row else 0
             if version > SCHEMA_VERSION:
                 raise MemorySchemaError(
@@ -310,6 +378,8 @@ class ExperientialMemory:
                 db.execute(f"PRAGMA synchronous={'FULL' if durable else 'NORMAL'}")
             return cls(p, db, mode, lock_fd, durable)
         except BaseException:
+            if db is not None:
+                db.close()
             if lock_fd is not None:
                 os.close(lock_fd)
             raise
@@ -459,7 +529,15 @@ class ExperientialMemory:
         """
         if self.mode != "a":
             raise MemoryStoreError(f"{self.path}: opened read-only; open with mode='a' to add")
-        emb = np.asarray(embeddings, dtype=np.float32)
+        for i, rec in enumerate(records):
+            if not isinstance(rec, Record):
+                raise RecordError(f"records[{i}]: expected a Record, got {type(rec).__name__}")
+            if not isinstance(rec.uid, str) or not rec.uid:
+                raise RecordError(f"records[{i}]: uid must be a non-empty string")
+        try:
+            emb = np.asarray(embeddings, dtype=np.float32)
+        except (TypeError, ValueError) as e:
+            raise RecordError(f"embeddings: not a float array ({e})") from None
         if emb.ndim == 1 and len(records) == 1:
             emb = emb[None]
         d = self.embedder.dim
@@ -469,14 +547,11 @@ class ExperientialMemory:
         if not np.isfinite(emb).all():
             bad = int(np.flatnonzero(~np.isfinite(emb).all(axis=1))[0])
             raise RecordError(f"embeddings: row {bad} (record {records[bad].uid!r}) is not finite")
+        self._resync()
         out: list[int] = []
         fresh: list[tuple[int, Record]] = []
         seen: dict[str, int] = {}
         for i, rec in enumerate(records):
-            if not isinstance(rec, Record):
-                raise RecordError(f"records[{i}]: expected a Record, got {type(rec).__name__}")
-            if not isinstance(rec.uid, str) or not rec.uid:
-                raise RecordError(f"records[{i}]: uid must be a non-empty string")
             existing = self.row_of(rec.uid)
             if existing is not None:
                 out.append(existing)
@@ -488,6 +563,11 @@ class ExperientialMemory:
                 fresh.append((i, rec))
         if not fresh:
             return out
+        for i, rec in fresh:
+            if not emb[i].any():
+                # a zero row has no direction: every cosine query of the memory would fail on it
+                raise RecordError(f"embeddings: row {i} (record {rec.uid!r}) is a zero vector "
+                                  "(cosine retrieval needs a direction)")
         cache: dict[int, tuple[bytes, str]] = {}  # id(image object) -> encoded, this call
         prepared = [self._prepare(rec, cache) for _, rec in fresh]
         # 1. images (content-addressed, idempotent)
@@ -526,13 +606,31 @@ class ExperientialMemory:
                        (str(n0 + len(fresh)),))
             db.execute("COMMIT")
         except BaseException:
-            db.execute("ROLLBACK")
+            if db.in_transaction:
+                db.execute("ROLLBACK")
+            # the commit may have happened (an interrupt right after it): take the database's
+            # word for what is committed, so the next add never writes over committed rows
+            try:
+                self._resync()
+            except sqlite3.Error:
+                pass  # the next add resyncs first
             raise
         self._count = n0 + len(fresh)
         self._codes = pending
         for j, (i, _) in enumerate(fresh):
             out[i] = n0 + j
         return out
+
+    def _resync(self) -> None:
+        """Reload the committed count and value codes when the database is ahead of them."""
+        r = self._db.execute("SELECT value FROM info WHERE key = 'count'").fetchone()
+        if int(r[0]) == self._count:
+            return
+        self._count = int(r[0])
+        self._codes = {c: {} for c in COLUMNS}
+        for col, value, code in self._db.execute("SELECT col, value, code FROM codes"):
+            self._codes[col][value] = int(code)
+        self._emb = self._cols = None
 
     def _prepare(self, rec: Record, cache: dict[int, tuple[bytes, str]]) -> dict[str, Any]:
         """Validate and encode one record (no writes)."""
@@ -582,6 +680,7 @@ class ExperientialMemory:
         target = self.image_path(ref)
         if target.exists():
             return
+        new_dir = not target.parent.is_dir()
         target.parent.mkdir(parents=True, exist_ok=True)
         tmp = target.with_name(f".{ref}.{os.getpid()}.tmp")
         with open(tmp, "wb") as f:
@@ -590,6 +689,10 @@ class ExperientialMemory:
                 f.flush()
                 os.fsync(f.fileno())
         os.replace(tmp, target)
+        if self.durable:  # the rename (and a new folder) must reach the disk before the commit
+            _fsync_dir(target.parent)
+            if new_dir:
+                _fsync_dir(target.parent.parent)
 
     def _write_at(self, name: str, offset: int, data: bytes) -> None:
         with open(self.path / name, "r+b") as f:
@@ -665,7 +768,16 @@ def _migrate(db: sqlite3.Connection, version: int) -> None:
         step = _MIGRATIONS.get(version)
         if step is None:
             raise MemorySchemaError(f"no migration from schema version {version}")
-        step(db)
+        # one transaction per step: a step killed or failing half-way leaves the old version
+        db.execute("BEGIN IMMEDIATE")
+        try:
+            step(db)
+            db.execute("UPDATE info SET value = ? WHERE key = 'schema_version'",
+                       (str(version + 1),))
+            db.execute("COMMIT")
+        except BaseException:
+            if db.in_transaction:
+                db.execute("ROLLBACK")
+            raise
         version += 1
-        db.execute("UPDATE info SET value = ? WHERE key = 'schema_version'", (str(version),))
 
