@@ -62,11 +62,11 @@ def test_mmr_reads_the_memory_in_place():
     assert m["delta_kib"] < 0.05 * m["array_kib"], m
 
 
-def test_demo_runs_and_writes_its_outputs(tmp_path):
+def test_retrieval_demo_runs_and_writes_its_outputs(tmp_path):
     out = tmp_path / "demo"
-    r = subprocess.run([sys.executable, "-m", "select2plan.cli", "demo", "--out", str(out),
-                        "--frames", "6000", "--dim", "64"], capture_output=True, text=True,
-                       check=True)
+    r = subprocess.run([sys.executable, "-m", "select2plan.cli", "retrieval-demo", "--out",
+                        str(out), "--frames", "6000", "--dim", "64"], capture_output=True,
+                       text=True, check=True)
     first = r.stdout.splitlines()[0]
     assert "no VLM" in first, first
     result = json.loads((out / "retrieval.json").read_text())
@@ -79,14 +79,17 @@ def test_demo_runs_and_writes_its_outputs(tmp_path):
 
 
 def test_cli_reports_bad_arguments(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "select2plan.cli", "demo", "--out",
+    r = subprocess.run([sys.executable, "-m", "select2plan.cli", "retrieval-demo", "--out",
                         str(tmp_path), "--frames", "500", "--dim", "16", "--lambda", "2"],
                        capture_output=True, text=True)
     assert r.returncode == 2
     assert "--lambda: must be in [0, 1], got 2" in r.stderr
-    r = subprocess.run([sys.executable, "-m", "select2plan.cli", "demo", "--frames", "0"],
-                       capture_output=True, text=True)
+    r = subprocess.run([sys.executable, "-m", "select2plan.cli", "retrieval-demo", "--frames",
+                        "0"], capture_output=True, text=True)
     assert r.returncode == 2 and "--frames: must be at least 1" in r.stderr
+    r = subprocess.run([sys.executable, "-m", "select2plan.cli", "demo", "--vlm", "claude"],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "--vlm: invalid choice" in r.stderr
 
 
 def test_type_stubs_match_the_native_module():

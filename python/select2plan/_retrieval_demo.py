@@ -1,4 +1,4 @@
-"""`select2plan demo` (retrieval edition): why the sampler uses MMR, and how fast it is.
+"""`select2plan retrieval-demo`: why the sampler uses MMR, and how fast it is.
 
 A synthetic experiential memory stands in for embedded camera frames: rooms, episodes in each
 room, and frames along each episode that drift slowly, as consecutive video frames do. Plain
@@ -103,7 +103,7 @@ def _svg(mem: SyntheticMemory, query, topk, picks, path: Path) -> None:
 def run(out: Path, *, n: int, dim: int, k: int, lambda_: float, seed: int) -> dict:
     """Builds the memory, retrieves, times the contenders, writes the picture and a JSON."""
     out.mkdir(parents=True, exist_ok=True)
-    print("select2plan demo: retrieval over a synthetic memory (no VLM, no images): "
+    print("select2plan retrieval-demo: retrieval over a synthetic memory (no VLM, no images): "
           "plain top-k vs exact MMR, the sampler of Select2Plan.")
     mem = synthetic_memory(n, dim, seed=seed)
     e = mem.embeddings

@@ -9,12 +9,92 @@ from collections.abc import Callable
 from pathlib import Path
 
 
-def _demo(args: argparse.Namespace) -> int:
+def _retrieval_demo(args: argparse.Namespace) -> int:
     from select2plan import _retrieval_demo
 
     _retrieval_demo.run(Path(args.out), n=args.frames, dim=args.dim, k=args.k,
                         lambda_=args.lambda_, seed=args.seed)
     return 0
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from select2plan import _demo
+
+    _demo.run(Path(args.out), vlm=args.vlm, model=args.model, base_url=args.base_url,
+              seed=args.seed, k=args.k, lambda_=args.lambda_, replan_after=args.replan_after,
+              max_plans=args.max_plans)
+    return 0
+
+
+def _parse_floats(text: str, n: tuple[int, ...], what: str) -> tuple[float, ...]:
+    try:
+        vals = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise ValueError(f"{what}: expected {' or '.join(map(str, n))} comma-separated numbers, "
+                         f"got {text!r}") from None
+    if len(vals) not in n:
+        raise ValueError(f"{what}: expected {' or '.join(map(str, n))} comma-separated numbers, "
+                         f"got {text!r}")
+    return vals
+
+
+def _plan_tpv(args: argparse.Namespace) -> int:
+    import cv2
+
+    from select2plan._demo import make_planner
+    from select2plan.perception import ArucoLocator, detect_red_goal, floor_mask_from_file
+    from select2plan.planners import TPVInput
+
+    image = cv2.imread(args.image, cv2.IMREAD_COLOR)
+    if image is None:
+        raise ValueError(f"{args.image}: cannot read the image (missing, or not an image)")
+    mask = floor_mask_from_file(args.floor_mask, shape=image.shape[:2])
+    if args.robot:
+        rx, ry = _parse_floats(args.robot, (2,), "--robot")
+    else:
+        pose = ArucoLocator().locate(image)
+        rx, ry = pose.x, pose.y
+    if args.goal:
+        g = _parse_floats(args.goal, (2, 3), "--goal")
+        goal = (g[0], g[1], g[2] if len(g) == 3 else 10.0)
+    else:
+        goal = detect_red_goal(image)
+    sampler = None
+    memory = None
+    if args.memory:
+        from select2plan.embedders import get_embedder
+        from select2plan.memory import ExperientialMemory, Sampler
+
+        memory = ExperientialMemory.open(args.memory)
+        spec = memory.embedder_spec
+        if not spec:
+            raise ValueError(f"{args.memory}: records no embedder spec")
+        sampler = Sampler(memory, get_embedder(spec), k=args.k, lambda_=args.lambda_)
+    if args.vlm == "geometric":
+        print("planner: the geometric fallback (no VLM, a non-VLM baseline)", file=sys.stderr)
+    planner = make_planner(args.vlm, model=args.model, base_url=args.base_url, sampler=sampler,
+                           horizon=args.horizon)
+    if args.vlm != "geometric":
+        planner.scenario = args.scenario
+    plan = planner.plan(TPVInput(image=image, robot_xy=(rx, ry), goal=goal, floor_mask=mask,
+                                 room=args.room))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    from select2plan.annotate import annotate_tpv
+
+    ann = annotate_tpv(image, plan.keypoints, goal=goal).image.copy()
+    if plan.labels:
+        import numpy as np
+
+        cv2.polylines(ann, [np.round(plan.pixel_path).astype(np.int32)], False, (60, 200, 60),
+                      2, cv2.LINE_AA)
+    cv2.imwrite(str(out / "annotated.png"), ann)
+    if plan.transcript is not None:
+        (out / "transcript.json").write_text(json.dumps(plan.transcript, indent=1))
+    print(json.dumps(plan.to_json(), indent=1))
+    if memory is not None:
+        memory.close()
+    return 0 if plan.ok else 1
 
 
 def _unit_interval(text: str) -> float:
@@ -184,7 +264,8 @@ def _memory_query(args: argparse.Namespace) -> int:
                          indent=1))
         out = Path(args.sheet)
         out.parent.mkdir(parents=True, exist_ok=True)
-        cv2.imwrite(str(out), contact_sheet(image, mem, picks))
+        if not cv2.imwrite(str(out), contact_sheet(image, mem, picks)):
+            raise ValueError(f"--sheet: could not write {out} (use a .png or .jpg name)")
         print(f"contact sheet: {out}", file=sys.stderr)
     return 0
 
@@ -216,19 +297,58 @@ def build_parser() -> argparse.ArgumentParser:
     """The argument parser (exposed for tests and docs)."""
     p = argparse.ArgumentParser(prog="select2plan", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
-    d = sub.add_parser("demo", help="retrieval demo: plain top-k vs exact MMR on a synthetic "
-                       "memory, with timings and a picture")
+    d = sub.add_parser("demo", help="the whole TPV pipeline on a synthetic CCTV room: memory, "
+                       "retrieval, planning, closed loop, pictures and an HTML page")
     d.add_argument("--out", default="demo-out", help="output folder (default: demo-out)")
-    d.add_argument("--frames", type=_positive_int, default=200_000,
-                   help="memory size (default: 200000)")
-    d.add_argument("--dim", type=_positive_int, default=768,
-                   help="embedding dimension (default: 768)")
-    d.add_argument("--k", type=_positive_int, default=10,
-                   help="examples to pick (default: 10, as the paper)")
+    d.add_argument("--vlm", choices=["geometric", "gemini", "openai"], default="geometric",
+                   help="planner: geometric (the non-VLM fallback, default), gemini "
+                   "(GEMINI_API_KEY), openai (any OpenAI-compatible server)")
+    d.add_argument("--model", help="VLM model id (gemini default: gemini-2.5-flash)")
+    d.add_argument("--base-url", help="VLM server URL (e.g. http://localhost:8000/v1)")
+    d.add_argument("--k", type=_positive_int, default=6, help="in-context examples (default 6)")
     d.add_argument("--lambda", dest="lambda_", type=_unit_interval, default=0.5,
                    help="MMR relevance weight in [0, 1] (default: 0.5)")
+    d.add_argument("--replan-after", type=_positive_int, default=2)
+    d.add_argument("--max-plans", type=_positive_int, default=12,
+                   help="stop the closed loop after this many plans (default: 12)")
     d.add_argument("--seed", type=int, default=0)
     d.set_defaults(func=_demo)
+
+    rd = sub.add_parser("retrieval-demo", help="retrieval only: plain top-k vs exact MMR on a "
+                        "synthetic memory of embeddings, with timings and a picture")
+    rd.add_argument("--out", default="retrieval-demo-out",
+                    help="output folder (default: retrieval-demo-out)")
+    rd.add_argument("--frames", type=_positive_int, default=200_000,
+                    help="memory size (default: 200000)")
+    rd.add_argument("--dim", type=_positive_int, default=768,
+                    help="embedding dimension (default: 768)")
+    rd.add_argument("--k", type=_positive_int, default=10,
+                    help="examples to pick (default: 10, as the paper)")
+    rd.add_argument("--lambda", dest="lambda_", type=_unit_interval, default=0.5,
+                    help="MMR relevance weight in [0, 1] (default: 0.5)")
+    rd.add_argument("--seed", type=int, default=0)
+    rd.set_defaults(func=_retrieval_demo)
+
+    pl = sub.add_parser("plan", help="plan for one camera frame")
+    psub = pl.add_subparsers(dest="plan_command", required=True)
+    pt = psub.add_parser("tpv", help="plan a TPV frame: prints the plan as JSON and writes the "
+                         "annotated image")
+    pt.add_argument("image")
+    pt.add_argument("--floor-mask", required=True, help="floor mask image (non-zero = floor)")
+    pt.add_argument("--robot", help="x,y pixel of the robot (default: find its ArUco marker)")
+    pt.add_argument("--goal", help="x,y[,radius] of the goal (default: detect the red circle)")
+    pt.add_argument("--memory", help="experiential memory for in-context examples")
+    pt.add_argument("--k", type=_positive_int, default=10)
+    pt.add_argument("--lambda", dest="lambda_", type=_unit_interval, default=0.5)
+    pt.add_argument("--scenario", choices=["all", "A", "D", "H", "O", "zero-shot"],
+                    default="all")
+    pt.add_argument("--room", help="the frame's room (scenario D)")
+    pt.add_argument("--vlm", choices=["geometric", "gemini", "openai"], default="geometric")
+    pt.add_argument("--model")
+    pt.add_argument("--base-url")
+    pt.add_argument("--horizon", type=_positive_int, default=4)
+    pt.add_argument("--out", default="plan-out", help="output folder (default: plan-out)")
+    pt.set_defaults(func=_plan_tpv)
 
     s = sub.add_parser("synth", help="generate synthetic datasets")
     ssub = s.add_subparsers(dest="synth_command", required=True)
