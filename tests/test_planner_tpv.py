@@ -131,3 +131,178 @@ def test_demo_with_the_geometric_fallback(tmp_path):
         assert (out / name).stat().st_size > 0, name
     assert "geometric fallback" in (out / "index.html").read_text()
     assert "4/5 closed loop" in r.stderr  # the progress lines
+
+
+# ---- the demo with a VLM: real SDK clients against a loopback stub ----------------------------
+
+import threading  # noqa: E402
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer  # noqa: E402
+
+
+class VLMStub:
+    """A Gemini / OpenAI-compatible server on 127.0.0.1 that answers with label 1 (drawn in
+    every frame with keypoints) unless told to answer malformed text."""
+
+    def __init__(self, malformed: int = 0) -> None:
+        self.requests: list[tuple[str, dict]] = []
+        self.malformed = malformed  # how many answers to botch (-1: all)
+        stub = self
+
+        class Handler(BaseHTTPRequestHandler):
+            def log_message(self, *a):  # quiet
+                pass
+
+            def do_POST(self):
+                body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
+                stub.requests.append((self.path, body))
+                bad = stub.malformed != 0
+                if stub.malformed > 0:
+                    stub.malformed -= 1
+                text = "Sure! labels are one, I think" if bad else json.dumps(
+                    {"labels": [1], "dangerous": [], "explanation": "stub: toward 1"})
+                if "generateContent" in self.path:
+                    out = {"candidates": [{"content": {"role": "model", "parts": [{"text": text}]},
+                                           "finishReason": "STOP"}],
+                           "usageMetadata": {"promptTokenCount": 100, "candidatesTokenCount": 7}}
+                else:
+                    out = {"id": "x", "object": "chat.completion", "created": 0,
+                           "model": body.get("model", "m"),
+                           "choices": [{"index": 0, "finish_reason": "stop",
+                                        "message": {"role": "assistant", "content": text}}],
+                           "usage": {"prompt_tokens": 100, "completion_tokens": 7,
+                                     "total_tokens": 107}}
+                data = json.dumps(out).encode()
+                self.send_response(200)
+                self.send_header("Content-Type", "application/json")
+                self.send_header("Content-Length", str(len(data)))
+                self.end_headers()
+                self.wfile.write(data)
+
+        self.server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        self.url = f"http://127.0.0.1:{self.server.server_address[1]}"
+        self.thread = threading.Thread(target=self.server.serve_forever, daemon=True)
+        self.thread.start()
+
+    def close(self) -> None:
+        self.server.shutdown()
+        self.server.server_close()
+
+
+@pytest.fixture
+def vlm_stub():
+    stubs = []
+
+    def make(malformed: int = 0) -> VLMStub:
+        s = VLMStub(malformed)
+        stubs.append(s)
+        return s
+
+    yield make
+    for s in stubs:
+        s.close()
+
+
+def run_demo(out, *args, env_extra=None):
+    import os
+
+    env = {**os.environ, "GEMINI_API_KEY": "dummy-key", **(env_extra or {})}
+    return subprocess.run([sys.executable, "-m", "select2plan.cli", "demo", "--out", str(out),
+                           "--max-plans", "3", *args], capture_output=True, text=True,
+                          timeout=600, env=env)
+
+
+def test_demo_with_gemini_against_a_stub(tmp_path, vlm_stub):
+    s = vlm_stub()
+    r = run_demo(tmp_path / "g", "--vlm", "gemini", "--base-url", s.url)
+    assert r.returncode == 0, r.stderr
+    assert "Select2Plan with the gemini model gemini-2.5-flash" in r.stdout.splitlines()[0]
+    plan = json.loads(r.stdout.splitlines()[1])
+    assert plan["labels"] == [1] and plan["explanation"] == "stub: toward 1"  # the stub's answer
+    assert plan["usage"]["input_tokens"] == 100 and len(plan["retrieved"]) >= 1
+    assert s.requests
+    for path, body in s.requests:
+        assert path == "/v1beta/models/gemini-2.5-flash:generateContent"
+        roles = [c["role"] for c in body["contents"]]
+        assert roles[0] == roles[-1] == "user" and len(roles) % 2 == 1
+        assert all(a != b for a, b in zip(roles, roles[1:], strict=False))
+        for c in body["contents"]:
+            images = [p for p in c["parts"] if "inlineData" in p]
+            assert len(images) == (1 if c["role"] == "user" else 0)
+        last = body["contents"][-1]["parts"]
+        assert any("LIVE FRAME" in p.get("text", "") for p in last)
+        gc = body["generationConfig"]
+        assert gc["responseMimeType"] == "application/json"
+        assert gc["responseJsonSchema"]["required"] == ["labels", "dangerous", "explanation"]
+        assert "CCTV" in body["systemInstruction"]["parts"][0]["text"]
+    first = s.requests[0][1]["contents"]
+    assert len(first) == 2 * len(plan["retrieved"]) + 1  # k examples, then the live frame
+    tr = json.loads((tmp_path / "g" / "transcript.json").read_text())
+    assert tr[0]["reply_json"]["labels"] == [1]
+
+
+def test_demo_with_openai_compatible_against_a_stub(tmp_path, vlm_stub):
+    s = vlm_stub()
+    r = run_demo(tmp_path / "o", "--vlm", "openai", "--model", "local-vlm", "--base-url",
+                 s.url + "/v1")
+    assert r.returncode == 0, r.stderr
+    plan = json.loads(r.stdout.splitlines()[1])
+    assert plan["labels"] == [1] and plan["planner"] == "select2plan:local-vlm"
+    for path, body in s.requests:
+        assert path == "/v1/chat/completions" and body["model"] == "local-vlm"
+        roles = [m["role"] for m in body["messages"]]
+        assert roles[0] == "system" and roles[1] == roles[-1] == "user"
+        assert all(a != b for a, b in zip(roles[1:], roles[2:], strict=False))
+        for m in body["messages"][1:]:
+            imgs = [p for p in m["content"] if isinstance(p, dict) and p["type"] == "image_url"] \
+                if isinstance(m["content"], list) else []
+            assert len(imgs) == (1 if m["role"] == "user" else 0)
+            assert all(p["image_url"]["url"].startswith("data:image/png;base64,") for p in imgs)
+        assert body["response_format"]["type"] == "json_schema"
+
+
+def test_malformed_answers_are_repaired_or_reported(tmp_path, vlm_stub):
+    s = vlm_stub(malformed=1)  # the first answer is prose: repaired by the next turn
+    r = run_demo(tmp_path / "rep", "--vlm", "gemini", "--base-url", s.url)
+    assert r.returncode == 0, r.stderr
+    plan = json.loads(r.stdout.splitlines()[1])
+    assert plan["labels"] == [1] and plan["error"] is None
+    repair = s.requests[1][1]["contents"]
+    assert repair[-2]["role"] == "model" and "labels are one" in repair[-2]["parts"][0]["text"]
+    assert "not valid" in repair[-1]["parts"][0]["text"]
+
+    s2 = vlm_stub(malformed=-1)  # never valid: the step fails, the run does not crash
+    r = run_demo(tmp_path / "bad", "--vlm", "gemini", "--base-url", s2.url)
+    assert r.returncode == 0, r.stderr
+    plan = json.loads(r.stdout.splitlines()[1])
+    assert plan["labels"] == [] and plan["error"].startswith("VLMBadAnswer")
+    summary = json.loads((tmp_path / "bad" / "run.json").read_text())
+    assert summary["closed_loop"]["stop_reason"] == "the planner returned no labels"
+    assert "VLMBadAnswer" in (tmp_path / "bad" / "index.html").read_text()
+
+
+def test_cli_plan_tpv(tmp_path, frames, vlm_stub):
+    import cv2
+
+    f = next(fr for fr in frames if GeometricPlanner().plan(inp_of(fr)).labels)
+    cv2.imwrite(str(tmp_path / "frame.png"), f.image)
+    cv2.imwrite(str(tmp_path / "floor.png"), f.floor_mask.astype(np.uint8) * 255)
+    base = [sys.executable, "-m", "select2plan.cli", "plan", "tpv", str(tmp_path / "frame.png"),
+            "--floor-mask", str(tmp_path / "floor.png"), "--robot", f"{f.robot.x},{f.robot.y}",
+            "--goal", f"{f.goal.x},{f.goal.y},{f.goal.radius}"]
+    r = subprocess.run([*base, "--out", str(tmp_path / "geo")], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    plan = json.loads(r.stdout)
+    assert plan["planner"] == "geometric-fallback" and plan["labels"]
+    assert "geometric fallback" in r.stderr
+    assert cv2.imread(str(tmp_path / "geo" / "annotated.png")).shape == f.image.shape
+    s = vlm_stub()
+    r = subprocess.run([*base, "--vlm", "openai", "--model", "m", "--base-url", s.url + "/v1",
+                        "--out", str(tmp_path / "vlm")], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["labels"] == [1] and len(s.requests) == 1
+    assert json.loads((tmp_path / "vlm" / "transcript.json").read_text())["reply"]
+    r = subprocess.run([*base[:-2], "--goal", "1,2,3,4"], capture_output=True, text=True)
+    assert r.returncode == 2 and "--goal" in r.stderr
+    r = subprocess.run([*base, "--vlm", "openai", "--model", "m"], capture_output=True,
+                       text=True)
+    assert r.returncode == 2 and "--base-url" in r.stderr
