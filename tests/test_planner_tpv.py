@@ -306,3 +306,21 @@ def test_cli_plan_tpv(tmp_path, frames, vlm_stub):
     r = subprocess.run([*base, "--vlm", "openai", "--model", "m"], capture_output=True,
                        text=True)
     assert r.returncode == 2 and "--base-url" in r.stderr
+
+
+def test_demo_replays_from_the_cache_offline(tmp_path, vlm_stub):
+    s = vlm_stub()
+    cache = tmp_path / "cache"
+    r1 = run_demo(tmp_path / "a", "--vlm", "gemini", "--base-url", s.url, "--cache", str(cache))
+    assert r1.returncode == 0, r1.stderr
+    n = len(s.requests)
+    s.close()  # the server is gone: the replay must not need it
+    r2 = run_demo(tmp_path / "b", "--vlm", "gemini", "--base-url", "http://127.0.0.1:9",
+                  "--cache", str(cache), "--cache-mode", "read")
+    assert r2.returncode == 0, r2.stderr
+    p1, p2 = (json.loads(r.stdout.splitlines()[1]) for r in (r1, r2))
+    p1.pop("latency_s"), p2.pop("latency_s")
+    assert p1 == p2 and p1["labels"] == [1]
+    a = json.loads((tmp_path / "a" / "run.json").read_text())["closed_loop"]
+    b = json.loads((tmp_path / "b" / "run.json").read_text())["closed_loop"]
+    assert a["plans"] == b["plans"] and a["stop_reason"] == b["stop_reason"] and n > 0

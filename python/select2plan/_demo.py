@@ -27,7 +27,7 @@ def _stage(i: int, n: int, text: str) -> None:
 
 
 def make_planner(vlm: str, *, model: str | None, base_url: str | None, sampler: Any,
-                 horizon: int) -> Any:
+                 horizon: int, cache: str | None = None, cache_mode: str = "readwrite") -> Any:
     """The planner the demo and `plan tpv` use: geometric fallback, or Select2Plan + a VLM."""
     from select2plan.planners import GeometricPlanner, TPVPlanner
 
@@ -40,13 +40,19 @@ def make_planner(vlm: str, *, model: str | None, base_url: str | None, sampler: 
     if vlm == "openai" and not base_url:
         raise ValueError("--base-url: the OpenAI-compatible server's URL is required "
                          "(e.g. http://localhost:8000/v1)")
-    client = make_client(vlm, model or "gemini-2.5-flash", base_url=base_url)
+    kw: dict[str, Any] = {}
+    if cache:
+        from select2plan.vlm import ResponseCache
+
+        kw["cache"] = ResponseCache(cache, mode=cache_mode)
+    client = make_client(vlm, model or "gemini-2.5-flash", base_url=base_url, **kw)
     return TPVPlanner(client, sampler, horizon=horizon)
 
 
 def run(out: Path, *, vlm: str = "geometric", model: str | None = None,
         base_url: str | None = None, seed: int = 0, k: int = 6, lambda_: float = 0.5,
-        replan_after: int = 2, max_plans: int = 12, horizon: int = 4) -> dict[str, Any]:
+        replan_after: int = 2, max_plans: int = 12, horizon: int = 4, cache: str | None = None,
+        cache_mode: str = "readwrite") -> dict[str, Any]:
     """Runs the demo and writes its outputs to ``out``; returns the summary it prints."""
     import cv2
 
@@ -90,7 +96,7 @@ def run(out: Path, *, vlm: str = "geometric", model: str | None = None,
     memory = ExperientialMemory.open(mem_dir)
     sampler = Sampler(memory, embedder, k=k, lambda_=lambda_)
     planner = make_planner(vlm, model=model, base_url=base_url, sampler=sampler,
-                           horizon=horizon)
+                           horizon=horizon, cache=cache, cache_mode=cache_mode)
 
     # 3. the live room and frame, and the first plan
     _stage(3, n_stages, "live frame: a new room; planning")

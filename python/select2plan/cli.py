@@ -22,7 +22,7 @@ def _demo(args: argparse.Namespace) -> int:
 
     _demo.run(Path(args.out), vlm=args.vlm, model=args.model, base_url=args.base_url,
               seed=args.seed, k=args.k, lambda_=args.lambda_, replan_after=args.replan_after,
-              max_plans=args.max_plans)
+              max_plans=args.max_plans, cache=args.cache, cache_mode=args.cache_mode)
     return 0
 
 
@@ -73,7 +73,7 @@ def _plan_tpv(args: argparse.Namespace) -> int:
     if args.vlm == "geometric":
         print("planner: the geometric fallback (no VLM, a non-VLM baseline)", file=sys.stderr)
     planner = make_planner(args.vlm, model=args.model, base_url=args.base_url, sampler=sampler,
-                           horizon=args.horizon)
+                           horizon=args.horizon, cache=args.cache, cache_mode=args.cache_mode)
     if args.vlm != "geometric":
         planner.scenario = args.scenario
     plan = planner.plan(TPVInput(image=image, robot_xy=(rx, ry), goal=goal, floor_mask=mask,
@@ -312,6 +312,9 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--max-plans", type=_positive_int, default=12,
                    help="stop the closed loop after this many plans (default: 12)")
     d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--cache", help="VLM response cache folder (replays a run offline)")
+    d.add_argument("--cache-mode", choices=["readwrite", "read", "off"], default="readwrite",
+                   help="read: replay only, never call the VLM (default: readwrite)")
     d.set_defaults(func=_demo)
 
     rd = sub.add_parser("retrieval-demo", help="retrieval only: plain top-k vs exact MMR on a "
@@ -348,6 +351,9 @@ def build_parser() -> argparse.ArgumentParser:
     pt.add_argument("--base-url")
     pt.add_argument("--horizon", type=_positive_int, default=4)
     pt.add_argument("--out", default="plan-out", help="output folder (default: plan-out)")
+    pt.add_argument("--cache", help="VLM response cache folder (replays a run offline)")
+    pt.add_argument("--cache-mode", choices=["readwrite", "read", "off"], default="readwrite",
+                   help="read: replay only, never call the VLM (default: readwrite)")
     pt.set_defaults(func=_plan_tpv)
 
     s = sub.add_parser("synth", help="generate synthetic datasets")
