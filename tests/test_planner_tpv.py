@@ -324,3 +324,22 @@ def test_demo_replays_from_the_cache_offline(tmp_path, vlm_stub):
     a = json.loads((tmp_path / "a" / "run.json").read_text())["closed_loop"]
     b = json.loads((tmp_path / "b" / "run.json").read_text())["closed_loop"]
     assert a["plans"] == b["plans"] and a["stop_reason"] == b["stop_reason"] and n > 0
+
+
+def test_demo_with_a_swin_memory(tmp_path):
+    """The demo's memory through the Swin path a user's local model takes (tiny random weights
+    saved to a folder, loaded by get_embedder("swin:<dir>"))."""
+    import torch
+    from transformers import SwinConfig, SwinModel, ViTImageProcessor
+
+    torch.manual_seed(0)
+    model_dir = tmp_path / "tiny-swin"
+    SwinModel(SwinConfig(image_size=32, patch_size=2, embed_dim=16, depths=[1, 2, 1],
+                         num_heads=[2, 2, 4], window_size=2)).save_pretrained(model_dir)
+    ViTImageProcessor(size={"height": 32, "width": 32}).save_pretrained(model_dir)
+    r = run_demo(tmp_path / "s", "--embedder", f"swin:{model_dir}",
+                 env_extra={"HF_HUB_OFFLINE": "1"})
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((tmp_path / "s" / "run.json").read_text())
+    assert summary["memory"]["embedder"].startswith("swin:tiny-swin@")
+    assert summary["memory"]["records"] == 12

@@ -52,7 +52,7 @@ def make_planner(vlm: str, *, model: str | None, base_url: str | None, sampler: 
 def run(out: Path, *, vlm: str = "geometric", model: str | None = None,
         base_url: str | None = None, seed: int = 0, k: int = 6, lambda_: float = 0.5,
         replan_after: int = 2, max_plans: int = 12, horizon: int = 4, cache: str | None = None,
-        cache_mode: str = "readwrite") -> dict[str, Any]:
+        cache_mode: str = "readwrite", embedder: str = "classical") -> dict[str, Any]:
     """Runs the demo and writes its outputs to ``out``; returns the summary it prints."""
     import cv2
 
@@ -85,16 +85,18 @@ def run(out: Path, *, vlm: str = "geometric", model: str | None = None,
     write_tpv_dataset(exp_dir, generate_frames(6, seed + 1000, rooms=2, cameras=1))
 
     # 2. the memory (classical descriptor: the offline fallback embedder, no weights needed)
-    _stage(2, n_stages, "memory: embedding experiences (classical descriptor, the offline "
-           "fallback embedder)")
-    embedder = get_embedder("classical")
+    what = ("classical descriptor, the offline fallback embedder" if embedder == "classical"
+            else embedder)
+    _stage(2, n_stages, f"memory: embedding experiences ({what})")
+    spec = embedder
+    embedder_obj = get_embedder(spec)
     mem_dir = out / "memory"
     if mem_dir.exists():
         shutil.rmtree(mem_dir)
-    with ExperientialMemory.create(mem_dir, embedder, spec="classical") as mem:
-        importers.build_memory(mem, importers.records_from_tpv_dataset(exp_dir), embedder)
+    with ExperientialMemory.create(mem_dir, embedder_obj, spec=spec) as mem:
+        importers.build_memory(mem, importers.records_from_tpv_dataset(exp_dir), embedder_obj)
     memory = ExperientialMemory.open(mem_dir)
-    sampler = Sampler(memory, embedder, k=k, lambda_=lambda_)
+    sampler = Sampler(memory, embedder_obj, k=k, lambda_=lambda_)
     planner = make_planner(vlm, model=model, base_url=base_url, sampler=sampler,
                            horizon=horizon, cache=cache, cache_mode=cache_mode)
 
@@ -172,8 +174,7 @@ def _write_html(path: Path, summary: dict[str, Any], vlm: str) -> None:
 <style>body{{font-family:sans-serif;max-width:1300px;margin:2em auto}}img{{max-width:100%}}
 td{{padding:2px 8px;border-bottom:1px solid #ddd}}</style></head><body>
 <h1>select2plan demo</h1><p>{note} Memory: {summary['memory']['records']} synthetic
-experiences, embedded with {html.escape(summary['memory']['embedder'])} (the offline fallback
-embedder).</p>
+experiences, embedded with {html.escape(summary['memory']['embedder'])}.</p>
 <h2>Live frame and first plan</h2><img src="live_annotated.png">
 <p>Labels {html.escape(str(plan['labels']))}; dangerous {html.escape(str(plan['dangerous']))};
 {html.escape(plan['explanation'])} {html.escape(plan['error'] or '')}</p>

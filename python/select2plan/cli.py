@@ -22,7 +22,8 @@ def _demo(args: argparse.Namespace) -> int:
 
     _demo.run(Path(args.out), vlm=args.vlm, model=args.model, base_url=args.base_url,
               seed=args.seed, k=args.k, lambda_=args.lambda_, replan_after=args.replan_after,
-              max_plans=args.max_plans, cache=args.cache, cache_mode=args.cache_mode)
+              max_plans=args.max_plans, cache=args.cache, cache_mode=args.cache_mode,
+              embedder=args.embedder)
     return 0
 
 
@@ -312,6 +313,9 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--max-plans", type=_positive_int, default=12,
                    help="stop the closed loop after this many plans (default: 12)")
     d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--embedder", default="classical",
+                   help="memory embedder: classical (the offline fallback, default), swin, "
+                   "swin:<dir>")
     d.add_argument("--cache", help="VLM response cache folder (replays a run offline)")
     d.add_argument("--cache-mode", choices=["readwrite", "read", "off"], default="readwrite",
                    help="read: replay only, never call the VLM (default: readwrite)")
