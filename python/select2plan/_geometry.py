@@ -142,3 +142,28 @@ def concentric_keypoints(
         floor_homography=floor_homography)
     return Keypoints(labels=labels, xy=xy, ring=ring, angle=angle,
                      center=(float(center[0]), float(center[1])), floor_xy=floor_xy)
+
+
+def shortest_paths(adjacency: Sequence[Sequence[tuple[int, float]]], source: int = 0
+                   ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.int64]]:
+    """Dijkstra over a keypoint graph: (distance to every node, predecessor or -1).
+
+    ``adjacency[u]`` lists ``(v, length)`` edges; shared by the synthetic ground truth and the
+    geometric fallback planner so both mean the same by "shortest safe path"."""
+    import heapq
+
+    n = len(adjacency)
+    dist = np.full(n, np.inf)
+    prev = np.full(n, -1, dtype=np.int64)
+    dist[source] = 0.0
+    heap: list[tuple[float, int]] = [(0.0, source)]
+    while heap:
+        d, u = heapq.heappop(heap)
+        if d > dist[u]:
+            continue
+        for v, w in adjacency[u]:
+            if d + w < dist[v] - 1e-12:
+                dist[v] = d + w
+                prev[v] = u
+                heapq.heappush(heap, (d + w, v))
+    return dist, prev

@@ -25,3 +25,13 @@ def lazy_attributes(package: str, names: Mapping[str, str], namespace: dict[str,
         return sorted(set(namespace) | set(names))
 
     return __getattr__, __dir__
+
+
+def require(module: str, extra: str, what: str = "this feature") -> Any:
+    """Import an optional dependency, or raise ImportError naming the extra that installs it."""
+    try:
+        return importlib.import_module(module)
+    except ImportError as e:
+        raise ImportError(
+            f"{module} is needed for {what} but could not be imported ({e}); install it with: "
+            f'pip install "select2plan[{extra}]"') from e

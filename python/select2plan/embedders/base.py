@@ -10,12 +10,13 @@ uint8 grayscale (converted to BGR by replicating the channel).
 
 from __future__ import annotations
 
-import importlib
 from collections.abc import Callable, Sequence
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 import numpy.typing as npt
+
+from select2plan._lazy import require
 
 #: The paper's Swin checkpoint on the Hugging Face hub (used by ``get_embedder("swin")``).
 SWIN_DEFAULT_MODEL = "microsoft/swin-base-patch4-window7-224"
@@ -138,10 +139,4 @@ def get_embedder(spec: str, **kwargs: Any) -> Embedder:
 
 def import_optional(module: str, extra: str) -> Any:
     """Import ``module`` or raise ``ImportError`` with the install hint of ``extra``."""
-    try:
-        return importlib.import_module(module)
-    except ImportError as e:
-        raise ImportError(
-            f"the {extra!r} embedder needs {module!r}, which is not installed ({e}); install it "
-            f"with: {INSTALL_HINTS[extra]}"
-        ) from e
+    return require(module, extra, f"the {extra!r} embedder")

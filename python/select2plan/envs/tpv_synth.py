@@ -23,7 +23,6 @@ Same seed, same machine -> byte-identical images and identical ground truth.
 from __future__ import annotations
 
 import dataclasses
-import heapq
 import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -31,6 +30,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
+
+from select2plan._geometry import shortest_paths
 
 if TYPE_CHECKING:
     from select2plan._geometry import Keypoints
@@ -978,19 +979,7 @@ def plan_keypoint_path(scene: TPVScene, keypoints: Keypoints, robot_floor: Seque
             if good:
                 adj[i].append((j, w))
                 adj[j].append((i, w))
-    dist = np.full(n, np.inf)
-    prev = np.full(n, -1, dtype=np.int64)
-    dist[0] = 0.0
-    heap: list[tuple[float, int]] = [(0.0, 0)]
-    while heap:
-        d, u = heapq.heappop(heap)
-        if d > dist[u]:
-            continue
-        for v, w in adj[u]:
-            if d + w < dist[v] - 1e-12:
-                dist[v] = d + w
-                prev[v] = u
-                heapq.heappush(heap, (d + w, v))
+    dist, prev = shortest_paths(adj)
     reach = np.flatnonzero(np.isfinite(dist[1:])) + 1
     reachable = tuple(sorted(int(labels[safe[r - 1]]) for r in reach))
     if len(reach) == 0:

@@ -63,8 +63,8 @@ from select2plan.memory.store import (
     Record,
     RecordError,
     StoredRecord,
-    _check_labels,
     _encode_image,
+    check_record_fields,
     require_same_embedder,
 )
 
@@ -142,23 +142,13 @@ def _image_ref(img: Any, what: str) -> str:
 
 def _payload_of_record(rec: Record, row: int) -> dict[str, Any]:
     """Validate one record like the embedded store and build its payload (no images)."""
-    if rec.setting not in SETTINGS:
-        raise RecordError(f"record {rec.uid!r}: setting must be one of {SETTINGS}, got "
-                          f"{rec.setting!r}")
-    if rec.source not in SOURCES:
-        raise RecordError(f"record {rec.uid!r}: source must be one of {SOURCES}, got "
-                          f"{rec.source!r}")
-    for name in ("room", "camera", "episode"):
-        if not isinstance(getattr(rec, name), str):
-            raise RecordError(f"record {rec.uid!r}: {name} must be a string")
-    if rec.step is not None and not isinstance(rec.step, int):
-        raise RecordError(f"record {rec.uid!r}: step must be an int or None")
-    _check_labels(rec)
+    check_record_fields(rec)
     if rec.image is None:
         raise RecordError(f"record {rec.uid!r}: image is required")
     payload = {
         "uid": rec.uid, "row": int(row), "setting": rec.setting, "room": rec.room,
-        "camera": rec.camera, "source": rec.source, "episode": rec.episode, "step": rec.step,
+        "camera": rec.camera, "source": rec.source, "episode": rec.episode,
+        "step": None if rec.step is None else int(rec.step),
         "image": _image_ref(rec.image, f"record {rec.uid!r}: image"),
         "annotated_image": None if rec.annotated_image is None else _image_ref(
             rec.annotated_image, f"record {rec.uid!r}: annotated_image"),

@@ -232,6 +232,23 @@ def _read_only_media(p: Path) -> bool:
     return not os.access(p, os.W_OK) and not (wal.exists() and wal.stat().st_size > 0)
 
 
+def check_record_fields(rec: Record) -> None:
+    """The metadata checks every backend applies before storing a record (RecordError)."""
+    if rec.setting not in SETTINGS:
+        raise RecordError(f"record {rec.uid!r}: setting must be one of {SETTINGS}, got "
+                          f"{rec.setting!r}")
+    if rec.source not in SOURCES:
+        raise RecordError(f"record {rec.uid!r}: source must be one of {SOURCES}, got "
+                          f"{rec.source!r}")
+    for name in ("room", "camera", "episode"):
+        if not isinstance(getattr(rec, name), str):
+            raise RecordError(f"record {rec.uid!r}: {name} must be a string")
+    if rec.step is not None and (isinstance(rec.step, bool)
+                                 or not isinstance(rec.step, numbers.Integral)):
+        raise RecordError(f"record {rec.uid!r}: step must be an int or None")
+    _check_labels(rec)
+
+
 def _fsync_dir(path: Path) -> None:
     fd = os.open(path, os.O_RDONLY)
     try:
@@ -634,19 +651,7 @@ class ExperientialMemory:
 
     def _prepare(self, rec: Record, cache: dict[int, tuple[bytes, str]]) -> dict[str, Any]:
         """Validate and encode one record (no writes)."""
-        if rec.setting not in SETTINGS:
-            raise RecordError(f"record {rec.uid!r}: setting must be one of {SETTINGS}, got "
-                              f"{rec.setting!r}")
-        if rec.source not in SOURCES:
-            raise RecordError(f"record {rec.uid!r}: source must be one of {SOURCES}, got "
-                              f"{rec.source!r}")
-        for name in ("room", "camera", "episode"):
-            if not isinstance(getattr(rec, name), str):
-                raise RecordError(f"record {rec.uid!r}: {name} must be a string")
-        if rec.step is not None and (isinstance(rec.step, bool)
-                                     or not isinstance(rec.step, numbers.Integral)):
-            raise RecordError(f"record {rec.uid!r}: step must be an int or None")
-        _check_labels(rec)
+        check_record_fields(rec)
         images = []
         refs = []
         for what, img in (("image", rec.image), ("annotated_image", rec.annotated_image)):

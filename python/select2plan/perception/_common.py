@@ -5,11 +5,12 @@ from __future__ import annotations
 import importlib
 import math
 from dataclasses import dataclass
-from types import ModuleType
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 import numpy.typing as npt
+
+from select2plan._lazy import require  # noqa: F401  (re-exported for the back-ends)
 
 
 class PerceptionError(ValueError):
@@ -58,16 +59,6 @@ class RobotLocator(Protocol):
     """Anything that finds the robot in a BGR frame (ArUco, YOLO, a user's own tracker)."""
 
     def locate(self, image_bgr: npt.NDArray[np.uint8]) -> RobotPose: ...
-
-
-def require(module: str, extra: str) -> ModuleType:
-    """Import an optional dependency, or raise ImportError saying which extra installs it."""
-    try:
-        return importlib.import_module(module)
-    except ImportError as e:
-        raise ImportError(
-            f"{module} is needed for this feature but could not be imported ({e}); "
-            f'install it with: pip install "select2plan[{extra}]"') from e
 
 
 def cv2_module() -> Any:

@@ -9,7 +9,6 @@ validated :class:`Plan` (labels, pixel path, dangerous labels, explanation, usag
 from __future__ import annotations
 
 import hashlib
-import heapq
 import json
 import math
 import time
@@ -20,7 +19,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from select2plan._geometry import Keypoints
+from select2plan._geometry import Keypoints, shortest_paths
 from select2plan.vlm.base import Conversation, Usage, VLMClient, VLMError
 
 
@@ -151,18 +150,7 @@ class GeometricPlanner:
                 if (clear_at(line) >= need).all():
                     adj[i].append((j, seg_len))
                     adj[j].append((i, seg_len))
-        dist = np.full(n, np.inf)
-        prev = np.full(n, -1)
-        dist[0] = 0.0
-        heap = [(0.0, 0)]
-        while heap:
-            dd, u = heapq.heappop(heap)
-            if dd > dist[u]:
-                continue
-            for v, wgt in adj[u]:
-                if dd + wgt < dist[v] - 1e-12:
-                    dist[v], prev[v] = dd + wgt, u
-                    heapq.heappush(heap, (dd + wgt, v))
+        dist, prev = shortest_paths(adj)
         gx, gy = inp.goal[0], inp.goal[1]
         reach = np.flatnonzero(np.isfinite(dist[1:])) + 1
         labels: list[int] = []
