@@ -240,8 +240,12 @@ def test_an_interrupted_append_leaves_the_committed_store(tmp_path, mem):
     r = ExperientialMemory.open(path)
     assert len(r) == 24 and r.content_hash() == h
     r.close()
+    stale = path / "images" / "ab" / ".abc.png.123.tmp"
+    stale.parent.mkdir(exist_ok=True)
+    stale.write_bytes(b"half an image")
     w = ExperientialMemory.open(path, mode="a")
     assert (path / "embeddings.f32").stat().st_size == 24 * 8 * 4
+    assert not stale.exists()  # the killed writer's temp image is removed
     w.add([rec(99)], np.ones((1, 8)))
     assert len(w) == 25 and w.get(24).uid == "r99"
     np.testing.assert_array_equal(w.embeddings[24], np.ones(8))

@@ -449,6 +449,9 @@ class ExperientialMemory:
                                    "records (the file was truncated or replaced)")
             if f.stat().st_size > want:
                 os.truncate(f, want)
+        # image temp files of a killed writer (this writer holds the lock: none is in use)
+        for tmp in (self.path / _IMAGES).glob("*/.*.tmp"):
+            tmp.unlink(missing_ok=True)
 
     @property
     def embeddings(self) -> npt.NDArray[np.float32]:
