@@ -476,6 +476,8 @@ class TPVDataset(Sequence[TPVRecord]):
         self.records: tuple[TPVRecord, ...] = tuple(records)
         self._by_id = {r.id: i for i, r in enumerate(self.records)}
         self._masks: dict[Path, npt.NDArray[np.bool_]] = {}
+        #: records left out by ``load_tpv_dataset(..., on_error="skip")``, with their errors
+        self.skipped: list[TPVDatasetError] = []
 
     def __len__(self) -> int:
         return len(self.records)
@@ -578,15 +580,19 @@ def _read_records(root: Path, meta: Mapping[str, Any], where: str) -> list[tuple
     return out
 
 
-def load_tpv_dataset(path: str | Path) -> TPVDataset:
+def load_tpv_dataset(path: str | Path, *, on_error: str = "raise") -> TPVDataset:
     """Load and validate a TPV dataset (the folder or its ``dataset.json``).
 
     Checks: format name and version; every record's fields and types; unique ids; frame and
     mask files exist and masks have the frame's size; robot and goal inside the frame; every
     ground-truth and dangerous label is a keypoint; no ground-truth label is dangerous; source
     is robot, human or online. Records that give only ``keypoint_params`` get their keypoints
-    computed here (on their floor mask, centred on the robot). Raises TPVDatasetError.
+    computed here (on their floor mask, centred on the robot). Raises TPVDatasetError; with
+    ``on_error="skip"`` a bad record is left out instead and its error kept in
+    ``dataset.skipped`` (dataset-wide problems still raise).
     """
+    if on_error not in ("raise", "skip"):
+        raise ValueError(f"on_error: must be 'raise' or 'skip', got {on_error!r}")
     p = Path(path)
     meta_path = p / "dataset.json" if p.is_dir() else p
     root = meta_path.parent
@@ -619,7 +625,9 @@ def load_tpv_dataset(path: str | Path) -> TPVDataset:
     records: list[TPVRecord] = []
     seen: set[str] = set()
     masks: dict[Path, npt.NDArray[np.bool_]] = {}
-    for i, (d, loc) in enumerate(raw):
+    skipped: list[TPVDatasetError] = []
+
+    def load_one(i: int, d: Any, loc: str) -> TPVRecord:
         rec = parse_record(d, where=loc, index=i)
 
         def fail(fld: str, msg: str, rec: TPVRecord = rec, loc: str = loc) -> TPVDatasetError:
@@ -627,7 +635,6 @@ def load_tpv_dataset(path: str | Path) -> TPVDataset:
 
         if rec.id in seen:
             raise fail("id", "is used by an earlier record")
-        seen.add(rec.id)
 
         def size_of(fld: str, rel: str, rec: TPVRecord = rec) -> tuple[int, int]:
             fp = _resolve(root, rel)
@@ -662,9 +669,22 @@ def load_tpv_dataset(path: str | Path) -> TPVDataset:
                 raise fail("keypoint_params", f"cannot compute keypoints: {e}") from None
             rec = _replace(rec, keypoints=kps)
             check_record(rec, size, where=loc)
+        return rec
+
+    for i, (d, loc) in enumerate(raw):
+        try:
+            rec = load_one(i, d, loc)
+        except TPVDatasetError as e:
+            if on_error == "raise":
+                raise
+            skipped.append(e)
+            continue
+        seen.add(rec.id)
         records.append(rec)
     extra_meta = {k: v for k, v in meta.items() if k not in ("format", "version", "records")}
-    return TPVDataset(root, records, version=version, meta=extra_meta)
+    ds = TPVDataset(root, records, version=version, meta=extra_meta)
+    ds.skipped = skipped
+    return ds
 
 
 def _replace(rec: TPVRecord, **changes: Any) -> TPVRecord:
