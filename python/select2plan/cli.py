@@ -286,6 +286,67 @@ def _memory_export_qdrant(args: argparse.Namespace) -> int:
     return 0
 
 
+def _eval_tpv(args: argparse.Namespace) -> int:
+    from select2plan._demo import make_planner
+    from select2plan.eval.tpv import EvalConfig, TPVEvaluation, dataset_hash
+    from select2plan.memory.importers import stderr_progress
+
+    ds_dir = Path(args.dataset)
+    memory = sampler = None
+    if args.vlm != "geometric" and args.scenario != "zero-shot" and not args.memory:
+        raise ValueError("--memory: needed for in-context examples (or use --scenario zero-shot)")
+    prompt_hash = None
+    if args.vlm != "geometric":
+        from select2plan.prompts import PromptTemplates
+
+        prompt_hash = PromptTemplates.load().digest()
+    if args.memory:
+        from select2plan.embedders import get_embedder
+        from select2plan.memory import ExperientialMemory, Sampler
+
+        memory = ExperientialMemory.open(args.memory)
+        if not memory.embedder_spec:
+            raise ValueError(f"{args.memory}: records no embedder spec")
+        sampler = Sampler(memory, get_embedder(memory.embedder_spec), k=args.k,
+                          lambda_=args.lambda_)
+    if args.vlm == "geometric":
+        print("planner: the geometric fallback (no VLM, a non-VLM baseline); the scenario "
+              "does not change its answers", file=sys.stderr)
+    cfg = EvalConfig(dataset=str(ds_dir), dataset_hash=dataset_hash(ds_dir),
+                     scenario=args.scenario, runs=args.runs,
+                     planner="geometric-fallback" if args.vlm == "geometric" else args.vlm,
+                     model=None if args.vlm == "geometric" else (args.model or
+                                                                 "gemini-2.5-flash"),
+                     memory=args.memory, memory_hash=memory.content_hash() if memory else None,
+                     k=args.k, lambda_=args.lambda_, horizon=args.horizon,
+                     cross_radius=args.cross_radius, prompt_hash=prompt_hash, limit=args.limit)
+
+    def planner_for(run: int):
+        cache = str(Path(args.cache) / f"run{run}") if args.cache else None
+        p = make_planner(args.vlm, model=args.model, base_url=args.base_url, sampler=sampler,
+                         horizon=args.horizon, cache=cache, cache_mode=args.cache_mode)
+        if args.vlm != "geometric":
+            p.scenario = args.scenario
+        return p
+
+    ev = TPVEvaluation(ds_dir, args.out, cfg, planner_for, concurrency=args.concurrency,
+                       progress=stderr_progress("eval tpv"), on_bad_record=args.on_bad_record)
+    for e in ev.dataset.skipped:
+        print(f"skipped: {e}", file=sys.stderr)
+    summary = ev.run()
+    print(json.dumps(summary, indent=1))
+    if memory is not None:
+        memory.close()
+    return 0
+
+
+def _eval_compare(args: argparse.Namespace) -> int:
+    from select2plan.eval.tpv import compare
+
+    print(compare(args.runs))
+    return 0
+
+
 def _positive_float(text: str) -> float:
     """argparse type: a finite float > 0."""
     value = float(text)
@@ -335,6 +396,36 @@ def build_parser() -> argparse.ArgumentParser:
                     help="MMR relevance weight in [0, 1] (default: 0.5)")
     rd.add_argument("--seed", type=int, default=0)
     rd.set_defaults(func=_retrieval_demo)
+
+    ev = sub.add_parser("eval", help="evaluate planners (TPV: Trajectory Score, dangerous "
+                        "count)")
+    esub = ev.add_subparsers(dest="eval_command", required=True)
+    et = esub.add_parser("tpv", help="plan every frame of a TPV dataset and score it "
+                         "(resumable; writes manifest, frames.csv, summary.json, report.html)")
+    et.add_argument("dataset")
+    et.add_argument("--memory", help="experiential memory (built from this or another dataset)")
+    et.add_argument("--scenario", choices=["A", "D", "H", "O", "zero-shot", "all"],
+                    default="A")
+    et.add_argument("--runs", type=_positive_int, default=3, help="repetitions (default: 3)")
+    et.add_argument("--vlm", choices=["geometric", "gemini", "openai"], default="geometric")
+    et.add_argument("--model")
+    et.add_argument("--base-url")
+    et.add_argument("--k", type=_positive_int, default=10)
+    et.add_argument("--lambda", dest="lambda_", type=_unit_interval, default=0.5)
+    et.add_argument("--horizon", type=_positive_int, default=4)
+    et.add_argument("--cross-radius", type=_positive_float, default=10.0,
+                    help="a path within this many pixels of a dangerous keypoint crosses it")
+    et.add_argument("--concurrency", type=_positive_int, default=4,
+                    help="frames planned at once (VLM calls in flight)")
+    et.add_argument("--limit", type=_positive_int, help="only the first N frames")
+    et.add_argument("--on-bad-record", choices=["skip", "refuse"], default="skip")
+    et.add_argument("--cache", help="VLM response cache folder (one sub-folder per run)")
+    et.add_argument("--cache-mode", choices=["readwrite", "read", "off"], default="readwrite")
+    et.add_argument("--out", required=True, help="the run folder (re-run to resume)")
+    et.set_defaults(func=_eval_tpv)
+    ec = esub.add_parser("compare", help="a table of several evaluation runs, like the paper's")
+    ec.add_argument("runs", nargs="+")
+    ec.set_defaults(func=_eval_compare)
 
     pl = sub.add_parser("plan", help="plan for one camera frame")
     psub = pl.add_subparsers(dest="plan_command", required=True)
