@@ -319,7 +319,8 @@ def _eval_tpv(args: argparse.Namespace) -> int:
                                                                  "gemini-2.5-flash"),
                      memory=args.memory, memory_hash=memory.content_hash() if memory else None,
                      k=args.k, lambda_=args.lambda_, horizon=args.horizon,
-                     cross_radius=args.cross_radius, prompt_hash=prompt_hash, limit=args.limit)
+                     cross_radius=args.cross_radius, prompt_hash=prompt_hash, limit=args.limit,
+                     gt_labels=None if args.gt_labels == 0 else (args.gt_labels or args.horizon))
 
     def planner_for(run: int):
         cache = str(Path(args.cache) / f"run{run}") if args.cache else None
@@ -418,6 +419,9 @@ def build_parser() -> argparse.ArgumentParser:
     et.add_argument("--concurrency", type=_positive_int, default=4,
                     help="frames planned at once (VLM calls in flight)")
     et.add_argument("--limit", type=_positive_int, help="only the first N frames")
+    et.add_argument("--gt-labels", type=_nonnegative_int, default=None,
+                    help="score against the first N ground-truth labels (default: --horizon, "
+                    "since planners answer a few points ahead; 0: the whole chain)")
     et.add_argument("--on-bad-record", choices=["skip", "refuse"], default="skip")
     et.add_argument("--cache", help="VLM response cache folder (one sub-folder per run)")
     et.add_argument("--cache-mode", choices=["readwrite", "read", "off"], default="readwrite")

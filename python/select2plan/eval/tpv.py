@@ -62,6 +62,7 @@ class EvalConfig:
     cross_radius: float
     prompt_hash: str | None
     limit: int | None
+    gt_labels: int | None = None  # compare with the first N ground-truth labels (None: all)
 
     def run_id(self) -> str:
         d = {k: v for k, v in self.__dict__.items() if k not in ("dataset", "memory")}
@@ -192,7 +193,8 @@ class TPVEvaluation:
         assert kp is not None
         row: dict[str, Any] = {"run": run, "frame_id": rec.id, "room": rec.room,
                                "camera": rec.camera, "source": rec.source,
-                               "ground_truth": list(rec.ground_truth),
+                               "ground_truth": list(rec.ground_truth)[:self.config.gt_labels]
+                               if self.config.gt_labels else list(rec.ground_truth),
                                "dangerous_labels": list(rec.dangerous)}
         try:
             inp = TPVInput(image=ds.image(rec), robot_xy=(rec.robot.x, rec.robot.y),
@@ -217,7 +219,7 @@ class TPVEvaluation:
         crossed = bool(pred) and path_crosses(path, others, self.config.cross_radius)
         row.update({
             "predicted": pred, "predicted_dangerous": danger_pred, "crossed": int(crossed),
-            "ts": trajectory_score(pred, rec.ground_truth, danger, crossed=crossed),
+            "ts": trajectory_score(pred, row["ground_truth"], danger, crossed=crossed),
             "d": dangerous_selected(pred, danger, crossed=crossed),
             "input_tokens": usage.input_tokens if usage else 0,
             "output_tokens": usage.output_tokens if usage else 0,
