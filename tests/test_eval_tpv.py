@@ -127,8 +127,10 @@ def test_eval_geometric_writes_the_contract(dataset, tmp_path):
     report = (out / "report.html").read_text()
     assert report.count('<div class="c">') == 8 and "Green: ground truth" in report
     assert len(list((out / "frames").glob("*.jpg"))) == 8
-    table = cli("eval", "compare", str(out), str(out))
+    table = cli("eval", "compare", str(out), str(out), "--html", str(tmp_path / "cmp.html"))
     assert table.returncode == 0 and table.stdout.count("| A | geometric-fallback |") == 2
+    assert (tmp_path / "cmp.html").read_text().count('<div class="r">') == 2
+    assert cli("eval", "compare", str(tmp_path)).returncode == 2  # not a run folder
     # the same folder refuses another configuration and changes nothing
     before = (out / "frames.csv").read_text()
     r = cli("eval", "tpv", str(dataset), "--runs", "3", "--out", str(out))

@@ -342,9 +342,12 @@ def _eval_tpv(args: argparse.Namespace) -> int:
 
 
 def _eval_compare(args: argparse.Namespace) -> int:
-    from select2plan.eval.tpv import compare
+    from select2plan.eval.tpv import compare, compare_html
 
     print(compare(args.runs))
+    if args.html:
+        compare_html(args.runs, args.html)
+        print(f"wrote {args.html}", file=sys.stderr)
     return 0
 
 
@@ -429,6 +432,7 @@ def build_parser() -> argparse.ArgumentParser:
     et.set_defaults(func=_eval_tpv)
     ec = esub.add_parser("compare", help="a table of several evaluation runs, like the paper's")
     ec.add_argument("runs", nargs="+")
+    ec.add_argument("--html", help="also write a bar chart of TS per scenario to this file")
     ec.set_defaults(func=_eval_compare)
 
     pl = sub.add_parser("plan", help="plan for one camera frame")

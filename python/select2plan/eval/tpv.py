@@ -342,6 +342,30 @@ manifest.json). Green: ground truth, blue: predicted.</p>
 {''.join(cards)}</body></html>""")
 
 
+def compare_html(dirs: list[str | Path], out: str | Path) -> None:
+    """A page with the TS (mean +- std, as a share of N) and D of each run folder as bars:
+    the paper's TPV table as a picture, one bar per scenario / planner."""
+    items = []
+    for d in dirs:
+        s = json.loads((Path(d) / "summary.json").read_text())
+        items.append((f"{s['scenario']} / {s['planner']} {s.get('model') or ''}".strip(), s))
+    bars = []
+    for label, s in items:
+        frac = s["ts_mean"] / max(1, s["n"])
+        err = s["ts_std"] / max(1, s["n"])
+        bars.append(
+            f'<div class="r"><span class="l">{html.escape(label)}</span>'
+            f'<span class="b" style="width:{400 * frac:.0f}px"></span>'
+            f'<span class="e" style="width:{400 * err:.0f}px"></span> TS {s["ts_mean"]:.2f}'
+            f' +- {s["ts_std"]:.2f} / {s["n"]}, D {s["d_mean"]:.2f} / {s["n"]}</div>')
+    Path(out).write_text(f"""<!doctype html><html><head><meta charset="utf-8">
+<title>TPV evaluation: comparison</title><style>body{{font-family:sans-serif}}
+.r{{margin:6px 0}}.l{{display:inline-block;width:260px}}.b{{display:inline-block;height:14px;
+background:#3a7}}.e{{display:inline-block;height:14px;background:#9d9}}</style></head><body>
+<h1>Trajectory Score per scenario</h1>{''.join(bars)}<pre>{html.escape(compare(dirs))}</pre>
+</body></html>""")
+
+
 def compare(dirs: list[str | Path]) -> str:
     """A markdown table like the paper's: scenario, planner, TS mean +- std / N, D mean / N."""
     lines = ["| run | scenario | planner | model | TS / N | D / N | runs |",
