@@ -341,9 +341,81 @@ def _eval_tpv(args: argparse.Namespace) -> int:
     return 0
 
 
+def _eval_fpv(args: argparse.Namespace) -> int:
+    from select2plan.annotate.fpv import CommandSet
+    from select2plan.envs.fpv_base import SCENE_TYPES, TEST_OBJECTS, TRAIN_OBJECTS
+    from select2plan.eval.fpv import FPVEvaluation
+    from select2plan.memory.importers import stderr_progress
+    from select2plan.planners.fpv import FPVPlanner, OracleFPVPlanner
+
+    types = [t.strip() for t in args.scene_types.split(",") if t.strip()]
+    bad = [t for t in types if t not in SCENE_TYPES]
+    if bad or not types:
+        raise ValueError(f"--scene-types: {bad or types} not in {', '.join(SCENE_TYPES)}")
+    commands = (CommandSet.from_json(json.loads(Path(args.commands).read_text()))
+                if args.commands else CommandSet.default())
+    if args.env == "offline":
+        from select2plan.envs.fpv_offline import OfflineFPVEnv
+
+        env = OfflineFPVEnv(seed=args.seed)
+    else:
+        from select2plan.envs.ai2thor_env import AI2ThorEnv
+
+        env = AI2ThorEnv()
+    objects = TRAIN_OBJECTS if args.objects == "known" else TEST_OBJECTS
+    episodes = env.episodes(scene_types=types, objects=objects, scenes=args.scenes,
+                            n=args.episodes, seed=args.seed)
+    if args.vlm == "oracle":
+        print("planner: the ORACLE (follows the environment's privileged shortest path; a "
+              "non-VLM reference, not Select2Plan)", file=sys.stderr)
+        planner = OracleFPVPlanner(env, commands)
+    else:
+        from select2plan.vlm import make_client
+
+        sampler = None
+        if args.memory:
+            from select2plan.embedders import get_embedder
+            from select2plan.memory import ExperientialMemory, Sampler
+
+            memory = ExperientialMemory.open(args.memory)
+            sampler = Sampler(memory, get_embedder(memory.embedder_spec or "classical"),
+                              k=args.k)
+        kw = {}
+        if args.cache:
+            from select2plan.vlm import ResponseCache
+
+            kw["cache"] = ResponseCache(args.cache)
+        planner = FPVPlanner(make_client(args.vlm, args.model or "gemini-2.5-flash",
+                                         base_url=args.base_url, **kw), commands, sampler)
+    config = {"env": args.env, "planner": "oracle" if args.vlm == "oracle" else args.vlm,
+              "model": None if args.vlm == "oracle" else (args.model or "gemini-2.5-flash"),
+              "objects": args.objects, "scenes": args.scenes, "scene_types": types,
+              "episodes_requested": args.episodes, "seed": args.seed,
+              "commands": commands.to_json(), "memory": args.memory}
+    ev = FPVEvaluation(env, planner, commands, episodes, args.out, config,
+                       max_steps=args.max_steps, progress=stderr_progress("eval fpv"))
+    summary = ev.run()
+    env.close()
+    print(json.dumps(summary, indent=1))
+    return 0
+
+
 def _eval_compare(args: argparse.Namespace) -> int:
     from select2plan.eval.tpv import compare, compare_html
 
+    kinds = set()
+    for d in args.runs:
+        f = Path(d) / "summary.json"
+        if not f.is_file():
+            raise ValueError(f"{d}: has no summary.json (is it an evaluation folder?)")
+        kinds.add("fpv" if "sr" in json.loads(f.read_text()) else "tpv")
+    if kinds == {"fpv"}:
+        from select2plan.eval.fpv import fpv_table
+
+        print(fpv_table(args.runs))
+        return 0
+    if len(kinds) > 1:
+        raise ValueError("eval compare: give TPV runs or FPV runs, not both")
     print(compare(args.runs))
     if args.html:
         compare_html(args.runs, args.html)
@@ -430,6 +502,27 @@ def build_parser() -> argparse.ArgumentParser:
     et.add_argument("--cache-mode", choices=["readwrite", "read", "off"], default="readwrite")
     et.add_argument("--out", required=True, help="the run folder (re-run to resume)")
     et.set_defaults(func=_eval_tpv)
+    ef = esub.add_parser("fpv", help="ObjectNav episodes (offline environment or AI2-THOR): "
+                         "SR and SPL, resumable; writes manifest, episodes.csv, summary.json, "
+                         "report.html")
+    ef.add_argument("--env", choices=["offline", "ai2thor"], default="offline")
+    ef.add_argument("--episodes", type=_positive_int, default=20)
+    ef.add_argument("--seed", type=int, default=0)
+    ef.add_argument("--scene-types", default="kitchen,living_room,bedroom,bathroom")
+    ef.add_argument("--objects", choices=["known", "novel"], default="novel",
+                    help="training (known) or test (novel) object types (the paper's split)")
+    ef.add_argument("--scenes", choices=["known", "novel"], default="novel")
+    ef.add_argument("--vlm", choices=["oracle", "gemini", "openai"], default="oracle",
+                    help="oracle: the privileged shortest-path reference (no VLM)")
+    ef.add_argument("--model")
+    ef.add_argument("--base-url")
+    ef.add_argument("--memory", help="experiential memory of FPV episodes")
+    ef.add_argument("--k", type=_positive_int, default=10)
+    ef.add_argument("--commands", help="CommandSet JSON (command -> actions)")
+    ef.add_argument("--max-steps", type=_positive_int, default=25)
+    ef.add_argument("--cache", help="VLM response cache folder")
+    ef.add_argument("--out", required=True)
+    ef.set_defaults(func=_eval_fpv)
     ec = esub.add_parser("compare", help="a table of several evaluation runs, like the paper's")
     ec.add_argument("runs", nargs="+")
     ec.add_argument("--html", help="also write a bar chart of TS per scenario to this file")

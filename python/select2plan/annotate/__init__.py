@@ -1,9 +1,11 @@
 """Annotators: draw the numbered candidate actions on a frame and keep the label -> pixel maps.
 
 TPV (third-person, CCTV): :func:`annotate_tpv` writes "0" on the robot and the numbered floor
-keypoints around it, optionally cropped to the labels and the goal.
+keypoints around it, optionally cropped to the labels and the goal. FPV (first-person):
+:func:`annotate_fpv` writes the command numbers on a semicircle (the :class:`CommandSet`).
 """
 
+from select2plan.annotate.fpv import CommandSet, FPVAnnotation, annotate_fpv
 from select2plan.annotate.tpv import (
     LabelStyle,
     TPVAnnotation,
@@ -12,4 +14,5 @@ from select2plan.annotate.tpv import (
     draw_label,
 )
 
-__all__ = ["LabelStyle", "TPVAnnotation", "annotate_tpv", "default_font_scale", "draw_label"]
+__all__ = ["CommandSet", "FPVAnnotation", "LabelStyle", "TPVAnnotation", "annotate_fpv",
+           "annotate_tpv", "default_font_scale", "draw_label"]

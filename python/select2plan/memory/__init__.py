@@ -32,6 +32,9 @@ _LAZY = {
     "Retrieved": "sampler",
     "Sampler": "sampler",
     "contact_sheet": "sampler",
+    "Compass": "episodic",
+    "EpisodicMemory": "episodic",
+    "wrap_degrees": "episodic",
     "QdrantMemory": "qdrant",
     "export_to_qdrant": "qdrant",
 }

@@ -1,5 +1,14 @@
 """Prompt templates (package data, user-overridable) and the history-injection builder."""
 
+from select2plan.prompts.fpv import (
+    FPV_ANSWER_SCHEMA,
+    FPVExample,
+    FPVPromptTemplates,
+    answer_objects,
+    build_fpv_conversation,
+    command_list,
+    fpv_answer_validator,
+)
 from select2plan.prompts.tpv import (
     TPV_ANSWER_SCHEMA,
     Example,
@@ -10,6 +19,13 @@ from select2plan.prompts.tpv import (
 )
 
 __all__ = [
+    "FPV_ANSWER_SCHEMA",
+    "FPVExample",
+    "FPVPromptTemplates",
+    "answer_objects",
+    "build_fpv_conversation",
+    "command_list",
+    "fpv_answer_validator",
     "TPV_ANSWER_SCHEMA",
     "Example",
     "PromptTemplates",

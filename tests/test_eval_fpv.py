@@ -1,0 +1,179 @@
+"""FPV ObjectNav: SPL, the episode rules, the oracle and the VLM planner, `eval fpv` end to end."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+
+import pytest
+
+from select2plan.annotate.fpv import CommandSet
+from select2plan.eval.fpv import run_episode, spl_of, sr_spl
+from select2plan.planners.fpv import Decision, FPVPlanner, OracleFPVPlanner
+
+
+def test_spl_as_ai2thor_compute_spl():
+    assert spl_of(True, 2.0, 1.0) == 0.5
+    assert spl_of(True, 1.0, 1.0) == 1.0
+    assert spl_of(False, 1.0, 1.0) == 0.0
+    assert spl_of(True, 0.0, 0.0) == 1.0  # found where it started
+    rows = [{"success": 1, "spl": 0.5}, {"success": 0, "spl": 0.0}]
+    assert sr_spl(rows) == {"episodes": 2, "sr": 0.5, "spl": 0.25}
+
+
+@pytest.fixture(scope="module")
+def env_and_episodes():
+    from select2plan.envs.fpv_offline import OfflineFPVEnv
+
+    env = OfflineFPVEnv(seed=0)
+    eps = env.episodes(scene_types=["kitchen", "bedroom"], objects=None or
+                       ("Fridge", "Bed", "Toaster", "AlarmClock", "Microwave", "Lamp"),
+                       scenes="novel", n=4, seed=1)
+    return env, eps
+
+
+class Scripted:
+    """A planner that answers from a list (our own planner protocol, for the rules)."""
+
+    def __init__(self, commands):
+        self.commands = list(commands)
+
+    def decide(self, obs, target, memory, step):
+        c = self.commands[min(step, len(self.commands) - 1)]
+        if isinstance(c, Exception):
+            raise c
+        return Decision(c, {}, "scripted")
+
+
+def test_done_on_the_first_step_ends_the_episode(env_and_episodes):
+    env, eps = env_and_episodes
+    r = run_episode(env, Scripted([0]), eps[0], CommandSet.default())
+    assert r.steps == 1 and r.done_issued and r.log[0].command == 0
+    assert r.success == any(o.object_type == eps[0].target
+                            for o in env.reset(eps[0]).visible_objects(env.visibility_distance))
+
+
+def test_unknown_commands_and_errors_are_logged_not_raised(env_and_episodes):
+    env, eps = env_and_episodes
+    r = run_episode(env, Scripted([42, RuntimeError("boom"), None, 0]), eps[0],
+                    CommandSet.default(), max_steps=6)
+    assert r.steps == 4 and r.done_issued
+    assert "unknown command 42" in r.log[0].error and r.log[0].actions == []
+    assert "RuntimeError: boom" in r.log[1].error
+    assert r.path_length == 0.0  # no action was taken for the failed steps
+    r = run_episode(env, Scripted([4]), eps[1], CommandSet.default(), max_steps=5)
+    assert r.steps == 5 and not r.done_issued and not r.success  # 25-step style cap
+
+
+def test_the_oracle_finds_targets_efficiently(env_and_episodes):
+    env, eps = env_and_episodes
+    cmds = CommandSet.default()
+    results = [run_episode(env, OracleFPVPlanner(env, cmds), e, cmds) for e in eps]
+    assert sum(r.success for r in results) >= 3
+    for r in results:
+        if r.success:
+            assert r.shortest_path_length <= r.path_length + 1e-9 and 0 < r.spl <= 1
+
+
+class ScriptedOpenAI:
+    """An OpenAI-compatible /v1/chat/completions server on 127.0.0.1 answering from a script."""
+
+    def __init__(self, answers):
+        import threading
+        from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+
+        self.answers = list(answers)
+        self.requests = []
+        me = self
+
+        class H(BaseHTTPRequestHandler):
+            def log_message(self, *a):
+                pass
+
+            def do_POST(self):
+                body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
+                me.requests.append(body)
+                text = me.answers[min(len(me.requests), len(me.answers)) - 1]
+                data = json.dumps({
+                    "id": "x", "object": "chat.completion", "created": 0, "model": "m",
+                    "choices": [{"index": 0, "finish_reason": "stop",
+                                 "message": {"role": "assistant", "content": text}}],
+                    "usage": {"prompt_tokens": 50, "completion_tokens": 5,
+                              "total_tokens": 55}}).encode()
+                self.send_response(200)
+                self.send_header("Content-Type", "application/json")
+                self.send_header("Content-Length", str(len(data)))
+                self.end_headers()
+                self.wfile.write(data)
+
+        self.server = ThreadingHTTPServer(("127.0.0.1", 0), H)
+        self.url = f"http://127.0.0.1:{self.server.server_address[1]}/v1"
+        threading.Thread(target=self.server.serve_forever, daemon=True).start()
+
+    def close(self):
+        self.server.shutdown()
+        self.server.server_close()
+
+
+def answer(cmd, objects=()):
+    return json.dumps({"current_command": cmd, "next_command": 0, "explanation": "e",
+                       "objects": [{"name": n, "bearing": b} for n, b in objects]})
+
+
+def test_fpv_planner_with_a_vlm(env_and_episodes):
+    """The real OpenAI-compatible client against a loopback server: an unknown command is
+    repaired by the next turn and then followed; a permanently unknown command is a logged
+    failed step, never a crash."""
+    from select2plan.vlm import make_client
+
+    env, eps = env_and_episodes
+    cmds = CommandSet.default()
+    srv = ScriptedOpenAI([answer(42), answer(4, [("Chair", 30)]), answer(4), answer(0)])
+    try:
+        planner = FPVPlanner(make_client("openai", "m", base_url=srv.url), cmds)
+        r = run_episode(env, planner, eps[0], cmds, max_steps=6)
+    finally:
+        srv.close()
+    assert [s.command for s in r.log] == [4, 4, 0] and r.done_issued
+    assert r.input_tokens == 4 * 50  # the repaired first step cost two calls
+    assert r.log[0].objects == {"Chair": 30.0}
+    repair = srv.requests[1]["messages"][-1]["content"]
+    assert "42" in json.dumps(repair)
+    live = srv.requests[0]["messages"][-1]["content"]
+    assert sum(p.get("type") == "image_url" for p in live) == 1
+    assert eps[0].target in json.dumps(live)
+
+    bad = ScriptedOpenAI([answer(77)])
+    try:
+        planner = FPVPlanner(make_client("openai", "m", base_url=bad.url, max_repairs=1), cmds)
+        r = run_episode(env, planner, eps[0], cmds, max_steps=2)
+    finally:
+        bad.close()
+    assert r.steps == 2 and all("VLMBadAnswer" in s.error for s in r.log)
+
+
+def test_eval_fpv_offline_end_to_end(tmp_path):
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "select2plan.cli", "eval", "fpv", "--env", "offline",
+           "--episodes", "4", "--seed", "0", "--vlm", "oracle", "--out", str(out)]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert "ORACLE" in r.stderr
+    with open(out / "episodes.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 4
+    for col in ("episode", "scene", "target", "success", "steps", "path_length",
+                "shortest_path_length", "spl"):
+        assert col in rows[0]
+    s = json.loads((out / "summary.json").read_text())
+    assert 0 <= s["sr"] <= 1 and 0 <= s["spl"] <= 1 and s["per_scene_type"]
+    assert s["sr"] == pytest.approx(sum(int(x["success"]) for x in rows) / 4)
+    assert (out / "report.html").read_text().count("<h3>") == 4
+    assert list((out / "frames").rglob("*.jpg"))
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)  # resumes: no work
+    assert again.returncode == 0 and json.loads(again.stdout)["sr"] == s["sr"]
+    table = subprocess.run([sys.executable, "-m", "select2plan.cli", "eval", "compare",
+                            str(out)], capture_output=True, text=True)
+    assert table.returncode == 0 and "SR / SPL" in table.stdout
