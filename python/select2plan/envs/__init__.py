@@ -28,6 +28,14 @@ _LAZY = {
     "generate_scene": "tpv_synth",
     "generate_scenes": "tpv_synth",
     "plan_keypoint_path": "tpv_synth",
+    # first person
+    "AgentState": "fpv_base",
+    "EpisodeSpec": "fpv_base",
+    "FPVEnvironment": "fpv_base",
+    "ObjectInfo": "fpv_base",
+    "Observation": "fpv_base",
+    "OfflineFPVEnv": "fpv_offline",
+    "AI2ThorEnv": "ai2thor_env",
     # closed loop
     "ClosedLoopRun": "tpv_closed_loop",
     "PlanStep": "tpv_closed_loop",
