@@ -177,3 +177,31 @@ def test_eval_fpv_offline_end_to_end(tmp_path):
     table = subprocess.run([sys.executable, "-m", "select2plan.cli", "eval", "compare",
                             str(out)], capture_output=True, text=True)
     assert table.returncode == 0 and "SR / SPL" in table.stdout
+
+
+def test_record_fpv_stores_each_step(tmp_path):
+    from select2plan.memory import ExperientialMemory
+
+    mem = tmp_path / "mem"
+    cmd = [sys.executable, "-m", "select2plan.cli", "record", "fpv", "--memory", str(mem),
+           "--out", str(tmp_path / "rec")]
+    typed = "5\nturn toward the counter\nbanana\n4\nstraight on\n0\nthere it is\n"
+    r = subprocess.run(cmd, input=typed, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "not a command: 'banana'" in r.stdout
+    assert (tmp_path / "rec" / "current.png").stat().st_size > 0
+    with ExperientialMemory.open(mem) as m:
+        recs = list(m.records())
+        assert [x.answer["current_command"] for x in recs] == [5, 4, 0]
+        assert [x.answer["next_command"] for x in recs] == [4, 0, 0]
+        assert [x.explanation for x in recs] == ["turn toward the counter", "straight on",
+                                                 "there it is"]
+        assert all(x.setting == "fpv" and x.annotated_image for x in recs)
+    # input ending mid-episode keeps the steps typed so far; a second episode adds to the memory
+    r = subprocess.run([*cmd, "--episode", "1"], input="4\nahead\n4\n", capture_output=True,
+                       text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    with ExperientialMemory.open(mem) as m:
+        assert len(m) == 4 and m.get(3).answer == {
+            "current_command": 4, "next_command": 0, "objects": m.get(3).answer["objects"],
+            "explanation": "ahead"}

@@ -400,6 +400,12 @@ def _eval_fpv(args: argparse.Namespace) -> int:
     return 0
 
 
+def _record_fpv(args: argparse.Namespace) -> int:
+    from select2plan._record_fpv import main_record
+
+    return main_record(args)
+
+
 def _eval_compare(args: argparse.Namespace) -> int:
     from select2plan.eval.tpv import compare, compare_html
 
@@ -527,6 +533,25 @@ def build_parser() -> argparse.ArgumentParser:
     ec.add_argument("runs", nargs="+")
     ec.add_argument("--html", help="also write a bar chart of TS per scenario to this file")
     ec.set_defaults(func=_eval_compare)
+
+    rc = sub.add_parser("record", help="record experiences by hand")
+    rsub = rc.add_subparsers(dest="record_command", required=True)
+    rf = rsub.add_parser("fpv", help="drive the agent by typing command numbers and a reason "
+                         "per step; each step is stored in the experiential memory")
+    rf.add_argument("--memory", required=True, help="the memory folder (created or extended)")
+    rf.add_argument("--env", choices=["offline", "ai2thor"], default="offline")
+    rf.add_argument("--scene-type", choices=["kitchen", "living_room", "bedroom", "bathroom"],
+                    default="kitchen")
+    rf.add_argument("--scenes", choices=["known", "novel"], default="known")
+    rf.add_argument("--objects", choices=["known", "novel"], default="known")
+    rf.add_argument("--episode", type=_nonnegative_int, default=0,
+                    help="which sampled episode (default: 0)")
+    rf.add_argument("--seed", type=int, default=0)
+    rf.add_argument("--embedder", default="classical",
+                    help="classical (the offline fallback, default), swin, swin:<dir>")
+    rf.add_argument("--max-steps", type=_positive_int, default=25)
+    rf.add_argument("--out", default="record-out", help="where current.png is written")
+    rf.set_defaults(func=_record_fpv)
 
     pl = sub.add_parser("plan", help="plan for one camera frame")
     psub = pl.add_subparsers(dest="plan_command", required=True)
