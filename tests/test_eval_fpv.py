@@ -205,3 +205,82 @@ def test_record_fpv_stores_each_step(tmp_path):
         assert len(m) == 4 and m.get(3).answer == {
             "current_command": 4, "next_command": 0, "objects": m.get(3).answer["objects"],
             "explanation": "ahead"}
+
+
+class Recorder(Scripted):
+    """Scripted, and remembers the episodic memory's tilt at each step."""
+
+    def __init__(self, commands):
+        super().__init__(commands)
+        self.tilts = []
+
+    def decide(self, obs, target, memory, step):
+        self.tilts.append((memory.horizon, obs.agent.horizon))
+        return super().decide(obs, target, memory, step)
+
+
+def test_done_is_the_configured_command_not_number_0(env_and_episodes):
+    env, eps = env_and_episodes
+    cmds = CommandSet({4: (("MoveAhead", {}),), 5: (("Done", {}),)}, {5: "DONE"}, drawn=(4,))
+    r = run_episode(env, Scripted([5]), eps[0], cmds, max_steps=6)
+    assert r.steps == 1 and r.done_issued and r.log[0].command == 5
+
+
+def test_episodic_tilt_follows_the_camera_when_a_look_fails(env_and_episodes):
+    env, eps = env_and_episodes
+    p = Recorder([8, 8, 8, 0])  # LookUp 30 three times: the second and third fail at -30
+    run_episode(env, p, eps[0], CommandSet.default(), max_steps=6)
+    assert [m for m, _ in p.tilts] == [a for _, a in p.tilts] == [0.0, -30.0, -30.0, -30.0]
+
+
+def test_oracle_refuses_to_go_on_when_the_teleport_back_fails(env_and_episodes):
+    env, eps = env_and_episodes
+
+    class NoTeleport:
+        visibility_distance = env.visibility_distance
+
+        def __getattr__(self, name):
+            if name == "shortest_path_actions":  # force the try-and-teleport-back search
+                raise AttributeError(name)
+            return getattr(env, name)
+
+        def step(self, action, **kw):
+            if action == "Teleport":
+                return _failed(env.step("Pass"))
+            return env.step(action, **kw)
+
+    def _failed(obs):
+        import dataclasses
+
+        return dataclasses.replace(obs, last_action_success=False, error_message="no teleport")
+
+    wrapped = NoTeleport()
+    obs = env.reset(eps[0])
+    assert not any(o.object_type == eps[0].target  # episodes never start in view
+                   for o in obs.visible_objects(env.visibility_distance))
+    with pytest.raises(RuntimeError, match="teleport back"):
+        OracleFPVPlanner(wrapped, CommandSet.default()).decide(obs, eps[0].target, None, 0)
+
+
+def test_the_oracle_without_a_path_planner(env_and_episodes):
+    """Environments without `shortest_path_actions` (AI2-THOR): the oracle tries each command,
+    measures the remaining geodesic distance and teleports back, leaving the pose unchanged."""
+    env, eps = env_and_episodes
+
+    class NoPlanner:
+        def __init__(self, inner):
+            self._inner = inner
+
+        def __getattr__(self, name):
+            if name == "shortest_path_actions":
+                raise AttributeError(name)
+            return getattr(self._inner, name)
+
+    wrapped = NoPlanner(env)
+    cmds = CommandSet.default()
+    obs = wrapped.reset(eps[0])
+    dec = OracleFPVPlanner(wrapped, cmds).decide(obs, eps[0].target, None, 0)
+    assert dec.command in cmds.drawn and dec.error is None
+    assert env.agent == obs.agent  # the trials were undone
+    results = [run_episode(wrapped, OracleFPVPlanner(wrapped, cmds), e, cmds) for e in eps]
+    assert sum(r.success for r in results) >= 2

@@ -236,3 +236,43 @@ def test_eval_with_a_vlm_uses_leave_one_out_retrieval(dataset, tmp_path):
         assert x["retrieved"] and all(x["room"] not in u for u in x["retrieved"])
         assert all(not u.endswith("/" + x["frame_id"]) for u in x["retrieved"])
     assert json.loads((out / "summary.json").read_text())["input_tokens"] == 800
+
+
+def test_finished_frames_are_recorded_while_an_earlier_one_is_still_running(dataset, tmp_path):
+    """Rows are appended as frames finish, not in submission order: a slow (here: dying)
+    first frame must not hold back, or lose, the frames finished after it."""
+    from select2plan.eval.tpv import EvalConfig, TPVEvaluation, dataset_hash
+    from select2plan.planners import GeometricPlanner
+
+    out = tmp_path / "run"
+    results = out / "results.jsonl"
+    geo = GeometricPlanner()
+
+    from select2plan.envs.tpv_dataset import load_tpv_dataset
+
+    first = load_tpv_dataset(dataset)[0].id
+
+    class SlowFirst:
+        def plan(self, inp, keypoints=None):
+            if inp.uid.endswith(f"/{first}"):
+                deadline = time.monotonic() + 10
+                while time.monotonic() < deadline:  # wait until the others are on disk
+                    if results.exists() and len(results.read_text().splitlines()) >= 3:
+                        break
+                    time.sleep(0.02)
+                raise SystemExit("killed")  # not an Exception: ends the run like a kill
+            return geo.plan(inp, keypoints=keypoints)
+
+    cfg = EvalConfig(dataset=str(dataset), dataset_hash=dataset_hash(dataset), scenario="A",
+                     runs=1, planner="test", model=None, memory=None, memory_hash=None, k=6,
+                     lambda_=0.5, horizon=4, cross_radius=8.0, prompt_hash=None, limit=None)
+    planner = SlowFirst()
+    ev = TPVEvaluation(dataset, out, cfg, lambda r: planner, concurrency=2)
+    with pytest.raises(SystemExit):
+        ev.run()
+    rows = [json.loads(line) for line in results.read_text().splitlines()]
+    # at least the 3 the slow frame waited for (the other worker may finish one more before
+    # the pool stops); never the slow frame itself, each frame once
+    ids = [r["frame_id"] for r in rows]
+    assert len(ids) >= 3 and first not in ids and len(set(ids)) == len(ids)
+    assert all(not r["error"] for r in rows)

@@ -100,7 +100,7 @@ def run_episode(env: FPVEnvironment, planner: Any, spec: EpisodeSpec, commands: 
 
     obs = env.reset(spec)
     shortest = env.shortest_path_length(spec.target)
-    memory = EpisodicMemory()
+    memory = EpisodicMemory(commands=commands, horizon=float(obs.agent.horizon))
     res = EpisodeResult(spec, False, 0, 0.0, shortest, False)
     for t in range(max_steps):
         try:
@@ -125,11 +125,11 @@ def run_episode(env: FPVEnvironment, planner: Any, spec: EpisodeSpec, commands: 
             res.log.append(StepLog(t, None, [], False, {} if dec is None else dec.objects,
                                    "" if dec is None else dec.explanation, err, frame_ref))
             continue
-        if cmd == 0:
+        if commands.is_done(cmd):
             res.done_issued = True
             res.success = any(o.object_type == spec.target
                               for o in obs.visible_objects(env.visibility_distance))
-            res.log.append(StepLog(t, 0, ["Done"], True, dec.objects, dec.explanation, None,
+            res.log.append(StepLog(t, cmd, ["Done"], True, dec.objects, dec.explanation, None,
                                    frame_ref))
             break
         names, ok = [], True
@@ -142,6 +142,7 @@ def run_episode(env: FPVEnvironment, planner: Any, spec: EpisodeSpec, commands: 
                 res.path_length += math.dist((before[0], before[2]),
                                              (obs.agent.position[0], obs.agent.position[2]))
         memory.update(cmd, actions, dec.objects)
+        memory.horizon = float(obs.agent.horizon)  # the real tilt (a LookUp can fail)
         res.log.append(StepLog(t, cmd, names, ok, dec.objects, dec.explanation,
                                None if ok else obs.error_message or "action failed", frame_ref))
     return res

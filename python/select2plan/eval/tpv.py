@@ -21,7 +21,7 @@ import os
 import subprocess
 import threading
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -244,14 +244,19 @@ class TPVEvaluation:
             if self.progress:
                 self.progress(count, total)
             planners = {r: self.make_planner(r) for r in sorted({r for r, _ in todo})}
-            with ThreadPoolExecutor(max_workers=self.concurrency) as pool:
+            pool = ThreadPoolExecutor(max_workers=self.concurrency)
+            try:
                 futures = [pool.submit(self._evaluate, r, planners[r], i) for r, i in todo]
-                for fut in futures:
+                # record each row as soon as it finishes (not in submission order), so a kill
+                # loses only the frames in flight; on an error stop queued work at once
+                for fut in as_completed(futures):
                     row = fut.result()
                     self._append(row)
                     count += 1
                     if self.progress:
                         self.progress(count, total)
+            finally:
+                pool.shutdown(wait=True, cancel_futures=True)
             return self.write_outputs(n)
         finally:
             os.close(fd)

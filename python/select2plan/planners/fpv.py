@@ -47,11 +47,19 @@ def bearing_of(agent: AgentState, position: tuple[float, float, float]) -> float
     return _wrap180(azimuth - agent.rotation)
 
 
+def _same_pose(a: AgentState, b: AgentState) -> bool:
+    """Same floor position (1 cm), yaw and camera horizon (0.5 degrees)."""
+    return (math.dist((a.position[0], a.position[2]), (b.position[0], b.position[2])) <= 0.01
+            and abs(_wrap180(a.rotation - b.rotation)) <= 0.5
+            and abs(a.horizon - b.horizon) <= 0.5)
+
+
 class OracleFPVPlanner:
-    """The privileged reference (not a VLM, not Select2Plan): tries each movement command in the
-    environment, keeps the one leaving the shortest geodesic distance to a pose that sees the
-    target (``shortest_path_length``), teleports back, and says DONE once the target is
-    visible."""
+    """The privileged reference (not a VLM, not Select2Plan): follows the environment's own
+    shortest path when it offers one (``shortest_path_actions``: the command whose turn is
+    nearest the path's next turn), else tries each movement command in the environment, keeps
+    the one leaving the shortest geodesic distance to the target (``shortest_path_length``) and
+    teleports back; DONE once the target is visible."""
 
     name = "oracle"
 
@@ -65,7 +73,23 @@ class OracleFPVPlanner:
                 for o in obs.visible_objects(self.env.visibility_distance)}
         if target in seen:
             return Decision(0, seen, "oracle: the target is visible", latency_s=0.0)
-        best: tuple[float, int] | None = None
+        plan = getattr(self.env, "shortest_path_actions", None)
+        if plan is not None:  # the environment's own shortest path: follow its next turn
+            turn = 0.0
+            for action, kw in plan(target):
+                if action == "RotateRight":
+                    turn += float(kw.get("degrees", 0))
+                elif action == "RotateLeft":
+                    turn -= float(kw.get("degrees", 0))
+                else:
+                    break
+            turn = _wrap180(turn)
+            want = max(-90.0, min(90.0, turn))
+            cmd = min(self.commands.drawn,
+                      key=lambda c: (abs(self.commands.turn(c) - want), abs(self.commands.turn(c))))
+            return Decision(cmd, seen, f"oracle: the shortest path turns {turn:+.0f} degrees",
+                            latency_s=time.perf_counter() - t0)
+        best: tuple[float, int, tuple[float, bool, float]] | None = None
         here = obs.agent
         for cmd in self.commands.drawn:  # the movement commands (1..7 by default)
             # try the command for real, measure what is left, and go back (privileged)
@@ -73,11 +97,17 @@ class OracleFPVPlanner:
             for action, kw in self.commands.actions(cmd):
                 res = self.env.step(action, **kw)
                 moved = moved or (action == "MoveAhead" and res.last_action_success)
-            d = self.env.shortest_path_length(target, start=res.agent) if moved else math.inf
-            self.env.step("Teleport", position=here.position, rotation=here.rotation,
-                          horizon=here.horizon)
-            if math.isfinite(d) and (best is None or d < best[0] - 1e-9):
-                best = (d, cmd)
+            d = self.env.shortest_path_length(target, start=res.agent)
+            back = self.env.step("Teleport", position=here.position, rotation=here.rotation,
+                                 horizon=here.horizon)
+            if not back.last_action_success or not _same_pose(back.agent, here):
+                raise RuntimeError(f"oracle: teleport back to {here} failed "
+                                   f"({back.error_message or back.agent})")
+            # shortest remaining path first; then a command that moved; then the largest turn
+            # (a blocked move still turns the agent: facing a wall, turning away is progress)
+            key = (round(d, 9), not moved, -abs(self.commands.turn(cmd)))
+            if math.isfinite(d) and (best is None or key < best[2]):
+                best = (d, cmd, key)
         if best is None:
             return Decision(None, seen, error="oracle: no command leads toward the target",
                             latency_s=time.perf_counter() - t0)
