@@ -600,29 +600,37 @@ def test_durable_image_writes_sync_their_folder(tmp_path, monkeypatch):
 
 
 def test_read_only_media(tmp_path):
-    """A memory on a read-only filesystem (no -shm can be created) opens for reading."""
+    """A memory on read-only media (no -shm can be created) opens for reading. As root (CI) the
+    medium is a tmpfs remounted read-only; otherwise a folder without write permission."""
     import shutil
+    import stat
 
-    if os.geteuid() != 0:
-        pytest.skip("needs root to mount a read-only tmpfs")
     with ExperientialMemory.create(tmp_path / "m", INFO) as m:
         m.add([rec(1), rec(2)], np.ones((2, 8)))
     mnt = tmp_path / "ro"
     mnt.mkdir()
-    if subprocess.run(["mount", "-t", "tmpfs", "tmpfs", str(mnt)],
-                      capture_output=True).returncode != 0:
-        pytest.skip("cannot mount a tmpfs here")
+    as_root = os.geteuid() == 0
+    if as_root:
+        subprocess.run(["mount", "-t", "tmpfs", "tmpfs", str(mnt)], check=True,
+                       capture_output=True)
     try:
         shutil.copytree(tmp_path / "m", mnt / "m")
         assert not (mnt / "m" / "memory.sqlite-shm").exists()
-        subprocess.run(["mount", "-o", "remount,ro", str(mnt)], check=True)
+        if as_root:
+            subprocess.run(["mount", "-o", "remount,ro", str(mnt)], check=True)
+        else:
+            os.chmod(mnt / "m", stat.S_IRUSR | stat.S_IXUSR)
+        assert not os.access(mnt / "m", os.W_OK)
         with ExperientialMemory.open(mnt / "m") as r:
             assert len(r) == 2 and [x.uid for x in r.records()] == ["r1", "r2"]
             np.testing.assert_array_equal(np.array(r.embeddings), np.ones((2, 8)))
         del r
         gc.collect()  # drop the memory maps before unmounting
     finally:
-        subprocess.run(["umount", "-l", str(mnt)], check=False)
+        if as_root:
+            subprocess.run(["umount", "-l", str(mnt)], check=False)
+        else:
+            os.chmod(mnt / "m", stat.S_IRWXU)
 
 
 def test_filter_values_given_as_one_string(mem):

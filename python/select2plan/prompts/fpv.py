@@ -17,12 +17,10 @@ import json
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from importlib import resources
-from pathlib import Path
-from string import Template
 from typing import Any
 
 from select2plan.annotate.fpv import CommandSet
+from select2plan.prompts.tpv import PromptTemplates
 from select2plan.vlm.base import Conversation, ImagePart, Turn
 
 FPV_ANSWER_SCHEMA: dict[str, Any] = {
@@ -46,44 +44,10 @@ FPV_ANSWER_SCHEMA: dict[str, Any] = {
 FPV_TEMPLATE_NAMES = ("fpv_system", "fpv_example_user", "fpv_live_user")
 
 
-@dataclass(frozen=True)
-class FPVPromptTemplates:
-    """The FPV templates (text with ``$placeholders``) and where each came from."""
+class FPVPromptTemplates(PromptTemplates):
+    """The FPV templates: the same loader, renderer and digest as the TPV ones, other files."""
 
-    texts: Mapping[str, str]
-    sources: Mapping[str, str]
-
-    @classmethod
-    def load(cls, directory: str | Path | None = None) -> FPVPromptTemplates:
-        """Shipped templates, each replaced by ``<directory>/<name>.txt`` where that exists."""
-        if directory is not None and not Path(directory).is_dir():
-            raise ValueError(f"templates: {directory} is not a folder")
-        texts, sources = {}, {}
-        pkg = resources.files("select2plan.prompts") / "templates"
-        for name in FPV_TEMPLATE_NAMES:
-            user = Path(directory) / f"{name}.txt" if directory is not None else None
-            if user is not None and user.is_file():
-                texts[name], sources[name] = user.read_text(), str(user)
-            else:
-                texts[name] = (pkg / f"{name}.txt").read_text()
-                sources[name] = f"select2plan/prompts/templates/{name}.txt"
-        return cls(texts, sources)
-
-    def render(self, name: str, **values: Any) -> str:
-        """Fill one template; ValueError naming a placeholder that has no value."""
-        try:
-            return Template(self.texts[name]).substitute(**values).strip()
-        except KeyError as e:
-            raise ValueError(f"template {self.sources[name]}: no value for ${e.args[0]}") from None
-
-    def digest(self) -> str:
-        """sha256 of the templates in use (run manifests record it)."""
-        import hashlib
-
-        h = hashlib.sha256()
-        for name in FPV_TEMPLATE_NAMES:
-            h.update(name.encode() + b"\0" + self.texts[name].encode() + b"\0")
-        return h.hexdigest()
+    NAMES = FPV_TEMPLATE_NAMES
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from string import Template
-from typing import Any
+from typing import Any, ClassVar, Self
 
 import numpy as np
 import numpy.typing as npt
@@ -39,19 +39,21 @@ _NAMES = ("tpv_system", "tpv_example_user", "tpv_live_user")
 
 @dataclass(frozen=True)
 class PromptTemplates:
-    """The TPV templates (text with ``$placeholders``) and where each came from."""
+    """The TPV templates (text with ``$placeholders``) and where each came from; subclasses
+    name other template files in ``NAMES`` (the FPV set)."""
 
     texts: Mapping[str, str]
     sources: Mapping[str, str]
+    NAMES: ClassVar[tuple[str, ...]] = _NAMES
 
     @classmethod
-    def load(cls, directory: str | Path | None = None) -> PromptTemplates:
+    def load(cls, directory: str | Path | None = None) -> Self:
         """Shipped templates, each replaced by ``<directory>/<name>.txt`` where that exists."""
         if directory is not None and not Path(directory).is_dir():
             raise ValueError(f"templates: {directory} is not a folder")
         texts, sources = {}, {}
         pkg = resources.files("select2plan.prompts") / "templates"
-        for name in _NAMES:
+        for name in cls.NAMES:
             user = Path(directory) / f"{name}.txt" if directory is not None else None
             if user is not None and user.is_file():
                 texts[name], sources[name] = user.read_text(), str(user)
@@ -72,7 +74,7 @@ class PromptTemplates:
         import hashlib
 
         h = hashlib.sha256()
-        for name in _NAMES:
+        for name in self.NAMES:
             h.update(name.encode() + b"\0" + self.texts[name].encode() + b"\0")
         return h.hexdigest()
 
