@@ -7,7 +7,7 @@ import math
 import cv2
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 import select2plan
@@ -36,6 +36,17 @@ def exact_edt(mask: np.ndarray) -> np.ndarray:
                                  cv2.DIST_MASK_PRECISE)
 
 
+def exact_sq_edt(mask: np.ndarray) -> np.ndarray:
+    """Squared distances as exact integers (OpenCV's float32 EDT is off by ~1e-7, which decides
+    comparisons with a clearance just above an integer distance)."""
+    return np.rint(exact_edt(mask).astype(np.float64) ** 2)
+
+
+def clear_enough(sq: np.ndarray, clearance: float) -> np.ndarray:
+    """distance >= clearance, decided on the exact squared distance."""
+    return sq >= clearance * clearance
+
+
 def ring_count(r: float, spacing: float) -> int:
     """Arc spacing closest to `spacing`, fewer points while neighbours are under 0.9 spacing."""
     x = 2 * math.pi * r / spacing
@@ -49,7 +60,7 @@ def ring_count(r: float, spacing: float) -> int:
 def oracle(mask, center, ring_spacing, point_spacing, clearance, start_angle, max_radius=None):
     """The specification, written independently: the grid, then the three filters."""
     h, w = mask.shape
-    edt = exact_edt(mask)
+    sq = exact_sq_edt(mask)
     cx, cy = center
     if max_radius is None:
         max_radius = max(math.hypot(x - cx, y - cy) for x in (0, w - 1) for y in (0, h - 1))
@@ -63,13 +74,14 @@ def oracle(mask, center, ring_spacing, point_spacing, clearance, start_angle, ma
             col, row = math.floor(x + 0.5), math.floor(y + 0.5)
             if not (0 <= col < w and 0 <= row < h) or not mask[row, col]:
                 continue
-            if clearance > 0 and edt[row, col] < clearance:
+            if clearance > 0 and not clear_enough(sq[row, col], clearance):
                 continue
             out.append((x, y, j, a))
     return out
 
 
 @settings(max_examples=60, deadline=None)
+@example(seed=0, h=20, w=20, ring=3.0, ps_ratio=1.0, clearance=1.0000000000000004, start=0.0)
 @given(seed=st.integers(0, 2**32 - 1), h=st.integers(20, 160), w=st.integers(20, 200),
        ring=st.floats(3.0, 40.0), ps_ratio=st.floats(0.4, 2.5), clearance=st.floats(0.0, 12.0),
        start=st.floats(-4.0, 4.0))
@@ -98,12 +110,11 @@ def test_keypoints_match_the_specification(seed, h, w, ring, ps_ratio, clearance
 def check_invariants(kp: Keypoints, mask, ring, ps, clearance):
     """The issue's must-holds, checked directly on the output."""
     h, w = mask.shape
-    edt = exact_edt(mask)
     cols = np.floor(kp.xy[:, 0] + 0.5).astype(int)
     rows = np.floor(kp.xy[:, 1] + 0.5).astype(int)
     assert ((cols >= 0) & (cols < w) & (rows >= 0) & (rows < h)).all()
     assert mask[rows, cols].all()
-    assert (edt[rows, cols] >= clearance).all()
+    assert clear_enough(exact_sq_edt(mask)[rows, cols], clearance).all()
     radii = np.hypot(kp.xy[:, 0] - kp.center[0], kp.xy[:, 1] - kp.center[1])
     assert np.abs(radii - kp.ring * ring).max(initial=0) < 0.5
     for j in np.unique(kp.ring):
@@ -126,7 +137,7 @@ def test_each_ring_keeps_what_an_equal_grid_keeps():
     cv2.circle(mask, (500, 300), 90, 0, -1)
     center, ring, clearance = (640.0, 520.0), 40.0, 8.0
     kp = concentric_keypoints(mask, center, ring_spacing=ring, clearance=clearance)
-    edt = exact_edt(mask)
+    sq = exact_sq_edt(mask)
     checked = 0
     for j in range(1, 30):
         r = j * ring
@@ -135,7 +146,7 @@ def test_each_ring_keeps_what_an_equal_grid_keeps():
         c, rr = np.floor(x + 0.5).astype(int), np.floor(y + 0.5).astype(int)
         inside = (c >= 0) & (c < w) & (rr >= 0) & (rr < h)
         ok = np.zeros_like(inside)
-        ok[inside] = edt[rr[inside], c[inside]] >= clearance
+        ok[inside] = clear_enough(sq[rr[inside], c[inside]], clearance)
         expected = ring_count(r, ring) * ok.mean()
         if expected >= 10:
             checked += 1
