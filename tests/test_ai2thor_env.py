@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import math
 import struct
+import subprocess
 import sys
 import threading
 from typing import Any
@@ -27,18 +28,22 @@ import numpy as np
 import pytest
 from ai2thor.fifo_server import FieldType, FifoServer
 
-from select2plan.envs.ai2thor_env import (
+import select2plan.envs
+import select2plan.envs.fpv
+from select2plan.envs.fpv.ai2thor import (
     KNOWN_SCENES_PER_TYPE,
     AI2ThorEnv,
     ithor_scenes,
     scene_type_of,
 )
-from select2plan.envs.fpv_base import (
+from select2plan.envs.fpv.base import (
     SCENE_TYPES,
     AgentState,
     EpisodeSpec,
+    FPVEnvError,
     FPVEnvironment,
 )
+from select2plan.errors import InputError, MissingDependencyError, Select2PlanError
 
 W, H = 40, 24
 Y = 0.9  # agent height in iTHOR scenes
@@ -351,7 +356,7 @@ def test_step_sends_thor_actions(env: AI2ThorEnv, unity: FakeUnity) -> None:
     assert unity.sent("Teleport") == [{
         "action": "Teleport", "position": {"x": 0.75, "y": Y, "z": 1.0},
         "rotation": {"x": 0.0, "y": 180.0, "z": 0.0}, "horizon": 0.0}]
-    with pytest.raises(ValueError, match="unsupported action"):
+    with pytest.raises(InputError, match="unsupported action"):
         env.step("PickupObject")
 
 
@@ -396,8 +401,9 @@ def test_failed_actions_map_to_observation(env: AI2ThorEnv, unity: FakeUnity) ->
     assert obs.agent.horizon == 0.0
     obs = env.step("RotateLeft")
     assert obs.last_action_success and obs.error_message == ""
-    with pytest.raises(RuntimeError, match="cannot teleport"):
+    with pytest.raises(FPVEnvError, match="cannot teleport") as refused:
         env.reset(episode(x=3.0, z=3.0))
+    assert isinstance(refused.value, RuntimeError)  # as before the error hierarchy
 
 
 def test_shortest_path_length_sums_corners(env: AI2ThorEnv, unity: FakeUnity) -> None:
@@ -409,7 +415,7 @@ def test_shortest_path_length_sums_corners(env: AI2ThorEnv, unity: FakeUnity) ->
         "position": {"x": 0.0, "y": Y, "z": 0.0}, "rotation": {"x": 0.0, "y": 90.0, "z": 0.0}}
     # from another start: (0.5, -0.5) -> (0.5, 1.0) -> (-0.5, 1.0): 1.5 + 1.0
     assert env.shortest_path_length("Toaster", start_at(0.5, -0.5)) == pytest.approx(2.5)
-    with pytest.raises(ValueError, match="No Bed in scene"):
+    with pytest.raises(InputError, match="No Bed in scene"):
         env.shortest_path_length("Bed")
 
 
@@ -444,14 +450,39 @@ def test_episodes_draw_targets_present_in_scene(env: AI2ThorEnv, unity: FakeUnit
 def test_missing_ai2thor_gives_install_hint(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setitem(sys.modules, "ai2thor.controller", None)
     env = AI2ThorEnv(platform=None)
-    with pytest.raises(ImportError, match=r'pip install "select2plan\[ai2thor\]"'):
+    with pytest.raises(ImportError, match=r'pip install "select2plan\[ai2thor\]"') as missing:
         env.reset(episode())
+    assert isinstance(missing.value, MissingDependencyError)
+    assert missing.value.extra == "ai2thor" and "--env offline" in str(missing.value)
+    assert env.controller is None  # nothing was started
 
 
 def test_arguments_are_checked() -> None:
-    with pytest.raises(ValueError, match="rotate_step"):
+    with pytest.raises(InputError, match="rotate_step"):
         AI2ThorEnv(rotate_step=70)
-    with pytest.raises(RuntimeError, match="reset"):
+    with pytest.raises(FPVEnvError, match="reset"):
         AI2ThorEnv().step("MoveAhead")
-    with pytest.raises(ValueError, match="platform"):
+    with pytest.raises(FPVEnvError, match="reset"):
+        AI2ThorEnv().shortest_path_length("Fridge")
+    with pytest.raises(InputError, match="platform"):
         AI2ThorEnv(platform="NoSuchPlatform")._resolve_platform()
+    assert issubclass(FPVEnvError, Select2PlanError) and issubclass(FPVEnvError, RuntimeError)
+    assert issubclass(InputError, ValueError)
+
+
+def test_old_import_paths_and_lazy_package() -> None:
+    """The old module path re-exports the adapter; importing the FPV package (and even the
+    adapter module) does not import the ai2thor package."""
+    from select2plan.envs import ai2thor_env
+
+    assert ai2thor_env.AI2ThorEnv is AI2ThorEnv and ai2thor_env.ithor_scenes is ithor_scenes
+    assert select2plan.envs.AI2ThorEnv is AI2ThorEnv
+    assert select2plan.envs.fpv.AI2ThorEnv is AI2ThorEnv
+    code = ("import sys\n"
+            "import select2plan.envs.fpv as fpv\n"
+            "assert fpv.AI2ThorEnv.__module__ == 'select2plan.envs.fpv.ai2thor'\n"
+            "assert fpv.OfflineFPVEnv and fpv.CommandSet\n"
+            "print(sorted(m for m in sys.modules if m == 'ai2thor' or m.startswith('ai2thor.')))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "[]"

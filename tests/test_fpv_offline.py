@@ -7,20 +7,22 @@ import math
 import numpy as np
 import pytest
 
-from select2plan.envs.fpv_base import (
+from select2plan.envs.fpv.base import (
     SCENE_TYPES,
     TEST_OBJECTS,
     AgentState,
     EpisodeSpec,
+    FPVEnvError,
     FPVEnvironment,
 )
-from select2plan.envs.fpv_offline import (
+from select2plan.envs.fpv.offline import (
     AGENT_Y,
     OfflineFPVEnv,
     generate_scene,
     scene_from_ascii,
     scene_names,
 )
+from select2plan.errors import InputError
 
 G = 0.25
 
@@ -108,8 +110,10 @@ def test_teleport_and_done() -> None:
     assert not env.step("Teleport", horizon=90).last_action_success
     obs = env.step("Done")
     assert obs.last_action_success and obs.agent == pose(5, 1, 270, 30)
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError, match="Fly"):
         env.step("Fly")
+    with pytest.raises(FPVEnvError, match="reset"):  # also a RuntimeError, as before
+        OfflineFPVEnv().step("MoveAhead")
 
 
 def _fridge(obs):
@@ -277,3 +281,23 @@ def test_random_walk_stays_on_free_cells() -> None:
         assert scene.grid[int(x // G), int(z // G)] == -1
         assert -30 <= obs.agent.horizon <= 60
         assert obs.agent.rotation % 30 == 0
+
+
+def test_old_import_paths_re_export_the_fpv_package() -> None:
+    """``envs.fpv_base`` / ``envs.fpv_offline`` and ``select2plan.envs.*`` still name the same
+    objects as the new ``envs.fpv`` package."""
+    import select2plan.envs as envs
+    import select2plan.envs.fpv as fpv
+    from select2plan.envs import fpv_base, fpv_offline
+    from select2plan.envs.fpv import scenes
+
+    assert fpv_offline.OfflineFPVEnv is OfflineFPVEnv is envs.OfflineFPVEnv is fpv.OfflineFPVEnv
+    assert fpv_offline.generate_scene is generate_scene is scenes.generate_scene
+    assert fpv_offline.scene_from_ascii is scene_from_ascii is fpv.scene_from_ascii
+    assert fpv_offline.AGENT_Y == AGENT_Y and fpv_offline.WALL == scenes.WALL
+    assert fpv_base.EpisodeSpec is EpisodeSpec is envs.EpisodeSpec is fpv.EpisodeSpec
+    assert fpv_base.FPVEnvironment is FPVEnvironment and fpv_base.SCENE_TYPES == SCENE_TYPES
+    assert envs.FPVEnvError is FPVEnvError is fpv.FPVEnvError
+    with pytest.raises(AttributeError):
+        _ = fpv.NoSuchName  # type: ignore[attr-defined]
+

@@ -4,13 +4,17 @@ from __future__ import annotations
 
 import json
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from select2plan.annotate.fpv import CommandSet, annotate_fpv
+from select2plan.annotate.fpv import annotate_fpv
+from select2plan.envs.fpv.commands import CommandSet
+from select2plan.errors import InputError, Select2PlanError
 from select2plan.memory.episodic import Compass, EpisodicMemory, wrap_degrees
 from select2plan.prompts.fpv import (
     FPV_ANSWER_SCHEMA,
@@ -164,6 +168,54 @@ def test_configurable_and_json(tmp_path) -> None:
         CommandSet({1: (("RotateLeft", {}),)}, {}, (1,))
     with pytest.raises(ValueError):
         CommandSet({1: (("MoveAhead", {}),)}, {}, (1, 2))
+
+
+@pytest.mark.parametrize(("text", "match"), [
+    ('{"commands": {"4": {"actions": [["MoveAhead", {}]]}', "not valid JSON"),
+    ('{"commands": []}', "expected"),
+    ('{"commands": {"x": {"actions": [["MoveAhead", {}]]}}}', "not a command number"),
+    ('{"commands": {"4": {"actions": "MoveAhead"}}}', "must be a list"),
+    ('{"commands": {"4": {"actions": [["MoveAhead", 3]]}}, "drawn": [4]}', "mapping"),
+    ('{"commands": {"4": {"actions": [["MoveAhead", {}]]}}, "drawn": 4}', "drawn"),
+    ('{"commands": {"4": {"actions": [["MoveAhead", {}]]}}, "drawn": ["a"]}', "drawn"),
+    ('{"commands": {"8": {"actions": [["LookUp", {"degrees": -5}]]}}, "drawn": []}',
+     "degrees >= 0"),
+])
+def test_malformed_command_json_is_an_input_error(text: str, match: str, tmp_path) -> None:
+    with pytest.raises(InputError, match=match) as bad:
+        CommandSet.from_json(text)
+    assert isinstance(bad.value, ValueError) and isinstance(bad.value, Select2PlanError)
+    path = tmp_path / "cmds.json"
+    path.write_text(text)
+    with pytest.raises(InputError, match=match):
+        CommandSet.from_json(path)
+    with pytest.raises(FileNotFoundError):  # an unreadable file stays an OSError
+        CommandSet.from_json(tmp_path / "missing.json")
+
+
+def test_vocabulary_lives_below_the_annotator() -> None:
+    """The old import paths name the same objects, and importing the vocabulary loads no
+    drawing code, no OpenCV and none of the higher layers."""
+    import select2plan.annotate as annotate
+    import select2plan.annotate.fpv as annotate_fpv_module
+    import select2plan.envs as envs
+    from select2plan.envs.fpv import commands
+
+    assert annotate_fpv_module.CommandSet is commands.CommandSet is annotate.CommandSet
+    assert envs.CommandSet is CommandSet is commands.CommandSet
+    assert annotate_fpv_module.turn_of is commands.turn_of
+    assert annotate_fpv_module.Action == commands.Action
+    assert commands.turn_of([("RotateLeft", {"degrees": 30.0}), ("MoveAhead", {}),
+                             ("RotateRight", {"degrees": 90.0})]) == 60.0
+    code = ("import sys\n"
+            "from select2plan.envs.fpv.commands import CommandSet\n"
+            "CommandSet.from_json(CommandSet.default().to_json())\n"
+            "bad = ('cv2', 'select2plan.annotate', 'select2plan.memory', 'select2plan.prompts',\n"
+            "       'select2plan.planners', 'select2plan.eval', 'select2plan.cli')\n"
+            "print(sorted(m for m in sys.modules if m.startswith(bad)))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "[]"
 
 
 # ---------------------------------------------------------------- annotator

@@ -4,189 +4,29 @@ The numbers 1-7 sit on a semicircle at the bottom of the first-person frame, lik
 control overlay: 4 (``MOVE_FORWARD``) at the centre, the others rotations (default -90/-60/-30
 on the left, +30/+60/+90 on the right) followed by a step forward. 8 / 9 (``LOOK_UP`` /
 ``LOOK_DOWN``) and 0 (``DONE``) are not drawn; the prompt explains them. Which number does what
-is configuration (:class:`CommandSet`, JSON-serialisable), not code: the overlay positions
-follow each drawn command's net rotation.
+is configuration (:class:`~select2plan.envs.fpv.commands.CommandSet`, JSON-serialisable), not
+code: the overlay positions follow each drawn command's net rotation. This module only draws;
+the vocabulary lives in :mod:`select2plan.envs.fpv.commands` (``CommandSet``, ``Action`` and
+``turn_of`` are re-exported here for old imports).
 """
 
 from __future__ import annotations
 
-import json
 import math
-from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
+from select2plan._deps import cv2_module
 from select2plan.annotate.tpv import FONT, LabelStyle, _ink_box, default_font_scale
-from select2plan.perception._common import as_bgr_image, cv2_module
+from select2plan.envs.fpv.commands import ACTION_NAMES, Action, CommandSet, turn_of
+from select2plan.errors import InputError
+from select2plan.perception._common import as_bgr_image
 
-Action = tuple[str, dict[str, Any]]
 Color = tuple[int, int, int]
 Box = tuple[int, int, int, int]  # x0, y0, x1, y1, half-open
-
-ACTION_NAMES = ("MoveAhead", "RotateLeft", "RotateRight", "LookUp", "LookDown", "Done")
-_NEEDS_DEGREES = ("RotateLeft", "RotateRight", "LookUp", "LookDown")
-
-
-def _check_action(command: int, action: Any) -> Action:
-    """Normalise one action to ``(name, kwargs)``; ValueError naming the command."""
-    if isinstance(action, str):
-        name, kwargs = action, {}
-    elif isinstance(action, Sequence) and len(action) in (1, 2):
-        name = action[0]
-        kwargs = dict(action[1]) if len(action) == 2 and action[1] is not None else {}
-    else:
-        raise ValueError(f"commands[{command}]: an action is (name, kwargs), got {action!r}")
-    if name not in ACTION_NAMES:
-        raise ValueError(f"commands[{command}]: unknown action {name!r} (known: "
-                         f"{', '.join(ACTION_NAMES)})")
-    if name in _NEEDS_DEGREES:
-        deg = kwargs.get("degrees")
-        if (isinstance(deg, bool) or not isinstance(deg, int | float)
-                or not math.isfinite(deg) or deg < 0):
-            raise ValueError(f"commands[{command}]: {name} needs degrees >= 0, got {deg!r}")
-        kwargs["degrees"] = float(deg)
-    return (str(name), kwargs)
-
-
-@dataclass(frozen=True)
-class CommandSet:
-    """Command numbers -> AI2-THOR action sequences, their names, and which are drawn.
-
-    ``commands`` maps each number to its actions (``(name, kwargs)``, e.g.
-    ``("RotateLeft", {"degrees": 30.0})``), ``names`` to a short name for the prompt
-    (``"TURN_LEFT_30"``), ``drawn`` lists the numbers on the overlay semicircle, left to right.
-    """
-
-    commands: Mapping[int, tuple[Action, ...]]
-    names: Mapping[int, str]
-    drawn: tuple[int, ...] = (1, 2, 3, 4, 5, 6, 7)
-
-    def __post_init__(self) -> None:
-        cmds: dict[int, tuple[Action, ...]] = {}
-        for k, acts in self.commands.items():
-            if isinstance(k, bool) or not isinstance(k, int):
-                raise ValueError(f"commands: command numbers must be integers, got {k!r}")
-            if not isinstance(acts, Sequence) or isinstance(acts, str) or not acts:
-                raise ValueError(f"commands[{k}]: expected a non-empty list of actions")
-            cmds[k] = tuple(_check_action(k, a) for a in acts)
-        if not cmds:
-            raise ValueError("commands: at least one command is needed")
-        names = {int(k): str(v) for k, v in self.names.items()}
-        for k in cmds:
-            names.setdefault(k, f"COMMAND_{k}")
-        extra = sorted(set(names) - set(cmds))
-        if extra:
-            raise ValueError(f"names: commands {extra} have a name but no actions")
-        drawn = tuple(int(v) for v in self.drawn)
-        unknown = [v for v in drawn if v not in cmds]
-        if unknown or len(set(drawn)) != len(drawn):
-            raise ValueError(f"drawn: {list(drawn)} must be distinct known commands "
-                             f"(unknown: {unknown})")
-        object.__setattr__(self, "commands", dict(sorted(cmds.items())))
-        object.__setattr__(self, "names", {k: names[k] for k in sorted(cmds)})
-        object.__setattr__(self, "drawn", drawn)
-
-    @classmethod
-    def default(cls, turn_degrees: Sequence[float] = (30.0, 60.0, 90.0),
-                look_degrees: float = 30.0, *, forward_after_turn: bool = True) -> CommandSet:
-        """The paper's overlay: 1/2/3 = left by ``turn_degrees[2]/[1]/[0]``, 4 = forward,
-        5/6/7 = right by ``turn_degrees[0]/[1]/[2]`` (each then MoveAhead unless
-        ``forward_after_turn=False``), 8 = LOOK_UP, 9 = LOOK_DOWN by ``look_degrees``, 0 = DONE."""
-        if len(turn_degrees) != 3:
-            raise ValueError(f"turn_degrees: expected 3 angles, got {list(turn_degrees)}")
-        t = [float(v) for v in turn_degrees]
-        step: tuple[Action, ...] = (("MoveAhead", {}),) if forward_after_turn else ()
-        commands: dict[int, tuple[Action, ...]] = {0: (("Done", {}),), 4: (("MoveAhead", {}),)}
-        names = {0: "DONE", 4: "MOVE_FORWARD", 8: "LOOK_UP", 9: "LOOK_DOWN"}
-        for i, deg in enumerate(t):
-            left, right = 3 - i, 5 + i
-            commands[left] = (("RotateLeft", {"degrees": deg}), *step)
-            commands[right] = (("RotateRight", {"degrees": deg}), *step)
-            names[left], names[right] = f"TURN_LEFT_{deg:g}", f"TURN_RIGHT_{deg:g}"
-        commands[8] = (("LookUp", {"degrees": float(look_degrees)}),)
-        commands[9] = (("LookDown", {"degrees": float(look_degrees)}),)
-        return cls(commands, names)
-
-    def actions(self, command: int) -> list[Action]:
-        """The AI2-THOR actions of ``command`` (fresh copies); ValueError for an unknown one."""
-        if isinstance(command, bool) or not isinstance(command, int | np.integer):
-            raise ValueError(f"command: expected an integer, got {command!r}")
-        try:
-            acts = self.commands[int(command)]
-        except KeyError:
-            raise ValueError(f"command {command} is unknown (known: "
-                             f"{sorted(self.commands)})") from None
-        return [(n, dict(kw)) for n, kw in acts]
-
-    def name(self, command: int) -> str:
-        """The command's prompt name (``"MOVE_FORWARD"``); ValueError for an unknown one."""
-        self.actions(command)
-        return self.names[int(command)]
-
-    def turn(self, command: int) -> float:
-        """Net yaw change of ``command`` in degrees (positive = right, clockwise from above)."""
-        return turn_of(self.actions(command))
-
-    def is_done(self, command: int) -> bool:
-        """Whether ``command`` ends the episode (its actions include ``Done``)."""
-        return any(n == "Done" for n, _ in self.actions(command))
-
-    def describe(self, command: int) -> str:
-        """Human wording of what ``command`` does, for the prompt."""
-        parts = []
-        for n, kw in self.actions(command):
-            d = f"{kw.get('degrees', 0.0):g}"
-            parts.append({"MoveAhead": "move forward one step",
-                          "RotateLeft": f"turn left {d} degrees",
-                          "RotateRight": f"turn right {d} degrees",
-                          "LookUp": f"tilt the camera up {d} degrees",
-                          "LookDown": f"tilt the camera down {d} degrees",
-                          "Done": "stop: the target is in view and close"}[n])
-        return ", then ".join(parts)
-
-    def to_json(self) -> dict[str, Any]:
-        """A JSON-ready dict (``from_json`` reads it back)."""
-        return {"commands": {str(k): {"name": self.names[k],
-                                      "actions": [[n, dict(kw)] for n, kw in v]}
-                             for k, v in self.commands.items()},
-                "drawn": list(self.drawn)}
-
-    @classmethod
-    def from_json(cls, data: Mapping[str, Any] | str | Path) -> CommandSet:
-        """From :meth:`to_json`'s dict, a JSON string, or a path to a JSON file."""
-        if isinstance(data, Path) or (isinstance(data, str) and not data.lstrip().startswith("{")):
-            data = json.loads(Path(data).read_text())
-        elif isinstance(data, str):
-            data = json.loads(data)
-        if not isinstance(data, Mapping) or not isinstance(data.get("commands"), Mapping):
-            raise ValueError("command set: expected {'commands': {...}, 'drawn': [...]}")
-        commands, names = {}, {}
-        for k, v in data["commands"].items():
-            try:
-                num = int(k)
-            except ValueError:
-                raise ValueError(f"commands: {k!r} is not a command number") from None
-            if not isinstance(v, Mapping) or "actions" not in v:
-                raise ValueError(f"commands[{k}]: expected {{'name': ..., 'actions': [...]}}")
-            commands[num] = tuple(tuple(a) if isinstance(a, list) else a for a in v["actions"])
-            if "name" in v:
-                names[num] = str(v["name"])
-        return cls(commands, names, tuple(data.get("drawn", (1, 2, 3, 4, 5, 6, 7))))
-
-
-def turn_of(actions: Sequence[Action]) -> float:
-    """Net yaw change of an action sequence in degrees (RotateRight +, RotateLeft -)."""
-    total = 0.0
-    for name, kw in actions:
-        if name == "RotateRight":
-            total += float(kw.get("degrees", 0.0))
-        elif name == "RotateLeft":
-            total -= float(kw.get("degrees", 0.0))
-    return total
 
 
 @dataclass(frozen=True, eq=False)
@@ -208,11 +48,11 @@ class FPVAnnotation:
     extra: dict[str, Any] = field(default_factory=dict)
 
     def point(self, command: int) -> tuple[float, float]:
-        """Pixel of a drawn command; ValueError for one that is not drawn."""
+        """Pixel of a drawn command; InputError for one that is not drawn."""
         try:
             return self.command_to_xy[int(command)]
         except KeyError:
-            raise ValueError(f"command {command} is not drawn on this frame") from None
+            raise InputError(f"command {command} is not drawn on this frame") from None
 
 
 def _overlap(a: Box, b: Box, gap: int = 1) -> bool:
@@ -256,13 +96,13 @@ def annotate_fpv(
     cv2 = cv2_module()
     cs = commands if commands is not None else CommandSet.default()
     if not isinstance(cs, CommandSet):
-        raise ValueError(f"commands: expected a CommandSet, got {type(cs).__name__}")
+        raise InputError(f"commands: expected a CommandSet, got {type(cs).__name__}")
     src = as_bgr_image(image_bgr)
     h, w = src.shape[:2]
     out = src.copy()
     base = default_font_scale(src.shape) * 1.25 if font_scale is None else float(font_scale)
     if not (math.isfinite(base) and 0 < base <= 100):
-        raise ValueError(f"font_scale: expected a positive number up to 100, got {font_scale}")
+        raise InputError(f"font_scale: expected a positive number up to 100, got {font_scale}")
 
     angles = {c: max(-90.0, min(90.0, cs.turn(c))) for c in cs.drawn}
     style = LabelStyle.for_scale(base)
@@ -322,7 +162,7 @@ def annotate_fpv(
                    "bottom-right": (w - iw - pad, h - ih - pad),
                    "bottom-left": (pad, h - ih - pad)}
         if inset_corner not in corners:
-            raise ValueError(f"inset_corner: expected one of {sorted(corners)}, "
+            raise InputError(f"inset_corner: expected one of {sorted(corners)}, "
                              f"got {inset_corner!r}")
         x0, y0 = corners[inset_corner]
         x0, y0 = max(0, x0), max(0, y0)
@@ -332,3 +172,6 @@ def annotate_fpv(
     return FPVAnnotation(image=out, command_to_xy=xy, label_boxes=boxes, label_origins=origins,
                          style=style, center=(cx, cy), radius=float(radius), commands=cs,
                          inset_box=inset_box)
+
+
+__all__ = ["ACTION_NAMES", "Action", "CommandSet", "FPVAnnotation", "annotate_fpv", "turn_of"]

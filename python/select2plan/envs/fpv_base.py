@@ -1,99 +1,16 @@
-"""The first-person (FPV) environment interface shared by the AI2-THOR adapter and the offline
-environment: the fields mirror AI2-THOR's ``Event`` / ``metadata`` so planners and the
-evaluation do not care which one runs.
+"""Moved to :mod:`select2plan.envs.fpv.base`; this path re-exports it for old imports."""
 
-Actions are AI2-THOR's names: ``MoveAhead``, ``RotateLeft`` / ``RotateRight`` (with
-``degrees``), ``LookUp`` / ``LookDown`` (with ``degrees``), ``Teleport`` (position, rotation,
-horizon), ``Done``.
-"""
+from select2plan.envs.fpv.base import (
+    SCENE_TYPES,
+    TEST_OBJECTS,
+    TRAIN_OBJECTS,
+    AgentState,
+    EpisodeSpec,
+    FPVEnvError,
+    FPVEnvironment,
+    ObjectInfo,
+    Observation,
+)
 
-from __future__ import annotations
-
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
-from typing import Any, Protocol, runtime_checkable
-
-import numpy as np
-import numpy.typing as npt
-
-SCENE_TYPES = ("kitchen", "living_room", "bedroom", "bathroom")
-# The paper's ObjectNav split (after Wang et al. 2024).
-TRAIN_OBJECTS = ("HousePlant", "Sink", "TableTop", "Knife", "Fridge", "Bowl", "Cabinet", "Cloth",
-                 "KeyChain", "WateringCan", "Bed", "Lamp", "Book", "Chair", "LightSwitch",
-                 "Candle", "Painting", "Watch", "Toilet", "SprayBottle")
-TEST_OBJECTS = ("Toaster", "Microwave", "Television", "Laptop", "RemoteControl", "CellPhone",
-                "Mirror", "AlarmClock", "ToiletPaper", "SoapBottle")
-
-
-@dataclass(frozen=True)
-class ObjectInfo:
-    """One object as AI2-THOR's ``metadata["objects"][i]`` describes it (the fields we use)."""
-
-    object_id: str
-    object_type: str
-    position: tuple[float, float, float]  # x, y (up), z in metres
-    visible: bool
-    distance: float  # from the agent's camera, metres
-
-
-@dataclass(frozen=True)
-class AgentState:
-    """Agent pose: position (x, y up, z) metres, yaw in degrees (AI2-THOR: 0 = +z, clockwise
-    seen from above), camera horizon in degrees (positive = looking down)."""
-
-    position: tuple[float, float, float]
-    rotation: float
-    horizon: float
-
-
-@dataclass(frozen=True)
-class Observation:
-    """What a step returns: the RGB->BGR frame, the agent, the objects, whether the last
-    action succeeded (AI2-THOR's ``lastActionSuccess``) and its error message."""
-
-    frame: npt.NDArray[np.uint8]  # BGR, H x W x 3
-    agent: AgentState
-    objects: tuple[ObjectInfo, ...]
-    last_action: str
-    last_action_success: bool
-    error_message: str = ""
-    metadata: Mapping[str, Any] = field(default_factory=dict)
-
-    def visible_objects(self, max_distance: float = 1.5) -> list[ObjectInfo]:
-        """Objects in view within ``max_distance`` (AI2-THOR's visibility distance)."""
-        return [o for o in self.objects if o.visible and o.distance <= max_distance]
-
-
-@dataclass(frozen=True)
-class EpisodeSpec:
-    """One ObjectNav episode: scene, scene type, target object type, start pose."""
-
-    scene: str
-    scene_type: str
-    target: str
-    start: AgentState
-    episode_id: str = ""
-
-
-@runtime_checkable
-class FPVEnvironment(Protocol):
-    """An ObjectNav environment (AI2-THOR or the offline one)."""
-
-    visibility_distance: float
-
-    def reset(self, episode: EpisodeSpec) -> Observation: ...
-
-    def step(self, action: str, **kwargs: Any) -> Observation: ...
-
-    def shortest_path_length(self, target: str, start: AgentState | None = None) -> float:
-        """Geodesic distance (metres) from ``start`` (default: the episode start) to the
-        nearest reachable position from which an object of type ``target`` is visible."""
-        ...
-
-    def episodes(self, *, scene_types: Sequence[str], objects: Sequence[str],
-                 scenes: str, n: int, seed: int) -> list[EpisodeSpec]:
-        """``n`` episodes over scenes of ``scene_types`` (``scenes``: "known" / "novel"),
-        targets drawn from ``objects`` present in the scene."""
-        ...
-
-    def close(self) -> None: ...
+__all__ = ["SCENE_TYPES", "TEST_OBJECTS", "TRAIN_OBJECTS", "AgentState", "EpisodeSpec",
+           "FPVEnvError", "FPVEnvironment", "ObjectInfo", "Observation"]
