@@ -8,6 +8,7 @@ import subprocess
 import sys
 
 import pytest
+from test_eval_tpv import html_tables, snapshot
 
 from select2plan.annotate.fpv import CommandSet
 from select2plan.eval.fpv import run_episode, spl_of, sr_spl
@@ -21,6 +22,10 @@ def test_spl_as_ai2thor_compute_spl():
     assert spl_of(True, 0.0, 0.0) == 1.0  # found where it started
     rows = [{"success": 1, "spl": 0.5}, {"success": 0, "spl": 0.0}]
     assert sr_spl(rows) == {"episodes": 2, "sr": 0.5, "spl": 0.25}
+    import select2plan.eval as ev
+    from select2plan.eval import metrics
+
+    assert spl_of is metrics.spl_of is ev.spl_of and sr_spl is metrics.sr_spl is ev.sr_spl
 
 
 @pytest.fixture(scope="module")
@@ -174,9 +179,23 @@ def test_eval_fpv_offline_end_to_end(tmp_path):
     assert list((out / "frames").rglob("*.jpg"))
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)  # resumes: no work
     assert again.returncode == 0 and json.loads(again.stdout)["sr"] == s["sr"]
-    table = subprocess.run([sys.executable, "-m", "select2plan.cli", "eval", "compare",
-                            str(out)], capture_output=True, text=True)
-    assert table.returncode == 0 and "SR / SPL" in table.stdout
+    assert s["rows"] == 4 and s["failed_rows"] == sum(
+        int(x["planner_failed_steps"]) > 0 for x in rows)
+    # compare: the markdown table and a real HTML table + chart for FPV runs
+    from select2plan.eval import compare_html, compare_table, fpv_table
+
+    md = fpv_table([out])
+    assert "SR / SPL" in md and "| run | planner | episodes |" in md and "| oracle | 4 |" in md
+    assert compare_table([out]) == md
+    page = compare_html([out, out], tmp_path / "cmp.html").read_text()
+    (table,) = html_tables(page)
+    for col in ("run", "planner", "episodes", "SR", "SPL", "failed episodes"):
+        assert col in table["head"]
+    assert len(table["rows"]) == 2
+    row = dict(zip(table["head"], table["rows"][0], strict=True))
+    assert row["planner"] == "oracle" and row["episodes"] == "4"
+    assert float(row["SR"]) == pytest.approx(s["sr"], abs=1e-3)
+    assert page.count('class="bar"') == 4 and page.count('class="axis"') == 2  # SR, SPL x 2
 
 
 def test_record_fpv_stores_each_step(tmp_path):
@@ -188,7 +207,8 @@ def test_record_fpv_stores_each_step(tmp_path):
     typed = "5\nturn toward the counter\nbanana\n4\nstraight on\n0\nthere it is\n"
     r = subprocess.run(cmd, input=typed, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
-    assert "not a command: 'banana'" in r.stdout
+    assert "not a command: 'banana'" in r.stderr  # prose on stderr, the JSON on stdout
+    assert json.loads(r.stdout)["stored"] == 3
     assert (tmp_path / "rec" / "current.png").stat().st_size > 0
     with ExperientialMemory.open(mem) as m:
         recs = list(m.records())
@@ -284,3 +304,117 @@ def test_the_oracle_without_a_path_planner(env_and_episodes):
     assert env.agent == obs.agent  # the trials were undone
     results = [run_episode(wrapped, OracleFPVPlanner(wrapped, cmds), e, cmds) for e in eps]
     assert sum(r.success for r in results) >= 2
+
+
+# ---- the run folder ----------------------------------------------------------------------------
+
+
+def fpv_config(**over):
+    return {"env": "offline", "planner": "scripted", "model": None, "objects": "novel",
+            "scenes": "novel", "seed": 0, "scene_types": ("kitchen", "bedroom"),
+            "commands": CommandSet.default().to_json(), **over}
+
+
+def test_a_second_fpv_evaluation_on_a_held_folder_is_refused(env_and_episodes, tmp_path):
+    """While one evaluation runs in a folder, a second one there (even with the same
+    configuration) is refused and changes nothing; once the first is done, it resumes."""
+    from select2plan.eval import EvalError
+    from select2plan.eval.fpv import FPVEvaluation
+
+    env, eps = env_and_episodes
+    cmds = CommandSet.default()
+    out = tmp_path / "run"
+    seen = []
+
+    class Intruder(Scripted):
+        def decide(self, obs, target, memory, step):
+            if not seen:
+                before = snapshot(out)
+                with pytest.raises(EvalError) as e:
+                    FPVEvaluation(env, Scripted([0]), cmds, eps[:1], out, fpv_config()).run()
+                seen.append(str(e.value))
+                assert snapshot(out) == before
+            return super().decide(obs, target, memory, step)
+
+    s = FPVEvaluation(env, Intruder([0]), cmds, eps[:1], out, fpv_config(), max_steps=2).run()
+    assert "another evaluation is running" in seen[0] and s["rows"] == 1
+    again = FPVEvaluation(env, Scripted([0]), cmds, eps[:1], out, fpv_config(), max_steps=2)
+    assert again.run() == s  # resumed: nothing recomputed, the same summary
+
+
+def test_fpv_refusal_names_settings_and_a_failed_start_does_not_block(env_and_episodes,
+                                                                        tmp_path):
+    from select2plan.eval import EvalError
+    from select2plan.eval.fpv import FPVEvaluation
+
+    env, eps = env_and_episodes
+    cmds = CommandSet.default()
+    out = tmp_path / "run"
+
+    class NoSimulator:
+        visibility_distance = env.visibility_distance
+
+        def reset(self, spec):
+            raise ConnectionError("the simulator did not start")
+
+    with pytest.raises(ConnectionError):  # fails before its first episode
+        FPVEvaluation(NoSimulator(), Scripted([0]), cmds, eps[:1], out,
+                      fpv_config(env="ai2thor")).run()
+    assert json.loads((out / "manifest.json").read_text())["env"] == "ai2thor"
+    FPVEvaluation(env, Scripted([0]), cmds, eps[:1], out, fpv_config(), max_steps=2).run()
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["env"] == "offline" and manifest["max_steps"] == 2
+    before = snapshot(out)
+    with pytest.raises(EvalError) as e:
+        FPVEvaluation(env, Scripted([0]), cmds, eps[:1], out, fpv_config(seed=3),
+                      max_steps=5).run()
+    msg = str(e.value)
+    assert "max_steps: 2 in the folder, 5 now" in msg and "seed: 0 in the folder, 3 now" in msg
+    assert "planner" not in msg and snapshot(out) == before
+
+
+def test_an_fpv_evaluation_whose_every_episode_failed_says_so(env_and_episodes, tmp_path):
+    from select2plan.eval import exit_status
+    from select2plan.eval.fpv import FPVEvaluation
+
+    env, eps = env_and_episodes
+    cmds = CommandSet.default()
+    out = tmp_path / "run"
+    s = FPVEvaluation(env, Scripted([RuntimeError("no API key")]), cmds, eps[:2], out,
+                      fpv_config(), max_steps=2).run()
+    assert s["rows"] == 2 and s["failed_rows"] == 2 and s["status"] == "every row failed"
+    assert "no API key" in s["first_error"] and "every episode failed" in s["warning"]
+    assert exit_status(s) == 1
+    report = (out / "report.html").read_text()
+    assert 'class="warn"' in report and "every episode failed" in report
+    # blocked moves are not planner failures: an episode that only walks into walls is fine
+    s = FPVEvaluation(env, Scripted([4, 4, 0]), cmds, eps[:1], tmp_path / "ok", fpv_config(),
+                      max_steps=3).run()
+    assert s["failed_rows"] == 0 and exit_status(s, strict=True) == 0
+
+
+def test_a_run_folder_of_an_older_version_resumes(env_and_episodes, tmp_path):
+    """Before the shared core, an FPV run id hashed the configuration without max_steps: such
+    a folder, with the same settings, resumes (its manifest is upgraded), nothing is redone."""
+    import hashlib
+
+    from select2plan.eval.fpv import FPVEvaluation
+
+    env, eps = env_and_episodes
+    cmds = CommandSet.default()
+    out = tmp_path / "run"
+    s = FPVEvaluation(env, Scripted([0]), cmds, eps[:1], out, fpv_config(), max_steps=2).run()
+    m = json.loads((out / "manifest.json").read_text())
+    legacy = {k: v for k, v in m.items() if k != "identity_keys"}
+    legacy["run_id"] = hashlib.sha256(json.dumps(fpv_config(), sort_keys=True).encode()
+                                      ).hexdigest()[:16]
+    (out / "manifest.json").write_text(json.dumps(legacy))
+    results = (out / "results.jsonl").read_bytes()
+
+    class Never:
+        def decide(self, *a):
+            raise AssertionError("a finished episode was run again")
+
+    again = FPVEvaluation(env, Never(), cmds, eps[:1], out, fpv_config(), max_steps=2).run()
+    assert again == s and (out / "results.jsonl").read_bytes() == results
+    assert json.loads((out / "manifest.json").read_text())["run_id"] == s["run_id"]

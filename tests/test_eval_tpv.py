@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+from html.parser import HTMLParser
 
 import pytest
 
@@ -97,7 +98,70 @@ def read_csv(path):
         return list(csv.DictReader(f))
 
 
+class _Tables(HTMLParser):
+    """Collect every <table> of a page: its header cells and its body rows (cell texts)."""
+
+    def __init__(self):
+        super().__init__()
+        self.tables, self._row, self._cell = [], None, None
+
+    def handle_starttag(self, tag, attrs):
+        if tag == "table":
+            self.tables.append({"head": [], "rows": []})
+        elif tag == "tr":
+            self._row = []
+        elif tag in ("td", "th"):
+            self._cell = []
+
+    def handle_endtag(self, tag):
+        if tag in ("td", "th") and self._cell is not None:
+            self._row.append(("".join(self._cell).strip(), tag))
+            self._cell = None
+        elif tag == "tr" and self._row is not None:
+            t = self.tables[-1]
+            if all(kind == "th" for _, kind in self._row):
+                t["head"] = [text for text, _ in self._row]
+            else:
+                t["rows"].append([text for text, _ in self._row])
+            self._row = None
+
+    def handle_data(self, data):
+        if self._cell is not None:
+            self._cell.append(data)
+
+
+def html_tables(text):
+    """The tables of an HTML page, as dicts {"head": [...], "rows": [[...], ...]}."""
+    p = _Tables()
+    p.feed(text)
+    return p.tables
+
+
+def snapshot(folder):
+    """Every file under a folder with its bytes (to check that nothing changed)."""
+    return {str(f.relative_to(folder)): f.read_bytes() for f in sorted(folder.rglob("*"))
+            if f.is_file()}
+
+
+def make_config(dataset, **over):
+    from select2plan.eval.tpv import EvalConfig, dataset_hash
+
+    kw = dict(dataset=str(dataset), dataset_hash=dataset_hash(dataset), scenario="A", runs=2,
+              planner="geometric-fallback", model=None, memory=None, memory_hash=None, k=10,
+              lambda_=0.5, horizon=4, cross_radius=10.0, prompt_hash=None, limit=None)
+    kw.update(over)
+    return EvalConfig(**kw)
+
+
+def geometric(run):
+    from select2plan.planners import GeometricPlanner
+
+    return GeometricPlanner()
+
+
 def test_eval_geometric_writes_the_contract(dataset, tmp_path):
+    from select2plan.eval import EvalError, compare, compare_html
+
     out = tmp_path / "run"
     r = cli("eval", "tpv", str(dataset), "--runs", "2", "--out", str(out), "--scenario", "A")
     assert r.returncode == 0, r.stderr
@@ -120,22 +184,189 @@ def test_eval_geometric_writes_the_contract(dataset, tmp_path):
         assert summary["ts_total"][k] == pytest.approx(
             sum(float(x["ts"]) for x in rows if x["run"] == str(k)))
         assert summary["d_total"][k] == sum(int(x["d"]) for x in rows if x["run"] == str(k))
+    failed = sum(1 for x in rows if x["error"] or not x["predicted"])
+    assert summary["rows"] == 16 and summary["failed_rows"] == failed
     m = json.loads((out / "manifest.json").read_text())
     for key in ("package_version", "git_commit", "model", "prompt_hash", "memory_hash",
                 "scenario", "seeds", "lambda_", "k", "run_id"):
         assert key in m
+    # the report shows every run: a totals row, a chart bar and a card per (run, frame)
     report = (out / "report.html").read_text()
-    assert report.count('<div class="c">') == 8 and "Green: ground truth" in report
-    assert len(list((out / "frames").glob("*.jpg"))) == 8
-    table = cli("eval", "compare", str(out), str(out), "--html", str(tmp_path / "cmp.html"))
-    assert table.returncode == 0 and table.stdout.count("| A | geometric-fallback |") == 2
-    assert (tmp_path / "cmp.html").read_text().count('<div class="r">') == 2
-    assert cli("eval", "compare", str(tmp_path)).returncode == 2  # not a run folder
-    # the same folder refuses another configuration and changes nothing
-    before = (out / "frames.csv").read_text()
-    r = cli("eval", "tpv", str(dataset), "--runs", "3", "--out", str(out))
-    assert r.returncode == 2 and "another configuration" in r.stderr
-    assert (out / "frames.csv").read_text() == before
+    assert report.count('<div class="c">') == 16 and "Green: ground truth" in report
+    assert "<h2>Run 0 (seed 0)</h2>" in report and "<h2>Run 1 (seed 1)</h2>" in report
+    totals, frames = html_tables(report)
+    assert [r[0] for r in totals["rows"]] == ["0", "1"] and "TS total" in totals["head"]
+    assert float(totals["rows"][1][3]) == pytest.approx(summary["ts_total"][1], abs=1e-3)
+    assert len(frames["rows"]) == 16
+    assert report.count('class="bar"') == 4  # TS and D for each of the 2 runs
+    for src in {x.split('"')[0] for x in report.split('<img src="')[1:]}:
+        assert (out / src).is_file()
+    # compare: markdown and a real HTML table, planner and counts as columns
+    assert compare([out, out]).count("| A | geometric-fallback |") == 2
+    compare_html([out, out], tmp_path / "cmp.html")
+    (table,) = html_tables((tmp_path / "cmp.html").read_text())
+    for col in ("run", "scenario", "planner", "runs", "frames (N)", "TS mean", "failed rows"):
+        assert col in table["head"]
+    assert len(table["rows"]) == 2
+    row = dict(zip(table["head"], table["rows"][0], strict=True))
+    assert row["planner"] == "geometric-fallback" and row["frames (N)"] == "8"
+    assert row["runs"] == "2" and float(row["TS mean"]) == pytest.approx(
+        summary["ts_mean"], abs=1e-3)
+    with pytest.raises(EvalError, match="has no summary.json"):
+        compare([tmp_path])  # not a run folder
+
+
+def test_another_configuration_is_refused_naming_the_differences(dataset, tmp_path):
+    """A folder with results refuses another configuration, names each differing setting with
+    its old and new value, and changes nothing (not even a byte)."""
+    from select2plan.errors import InputError
+    from select2plan.eval import EvalError
+    from select2plan.eval.tpv import TPVEvaluation
+
+    out = tmp_path / "run"
+    TPVEvaluation(dataset, out, make_config(dataset, limit=2), geometric).run()
+    before = snapshot(out)
+    with pytest.raises(EvalError) as e:
+        TPVEvaluation(dataset, out, make_config(dataset, limit=2, runs=3, k=6), geometric).run()
+    assert isinstance(e.value, InputError) and isinstance(e.value, ValueError)
+    msg = str(e.value)
+    assert "another configuration" in msg
+    assert "runs: 2 in the folder, 3 now" in msg and "k: 10 in the folder, 6 now" in msg
+    assert "lambda_" not in msg and "scenario" not in msg  # only what differs
+    assert snapshot(out) == before
+    # the same configuration still resumes there
+    assert TPVEvaluation(dataset, out, make_config(dataset, limit=2), geometric).run()["rows"] == 4
+
+
+def test_a_manifest_without_results_accepts_a_new_configuration(dataset, tmp_path):
+    """A run that failed before its first result (here: no API key) must not block the
+    folder: the next configuration replaces its manifest, and a torn first line is cut."""
+    from select2plan.eval.tpv import TPVEvaluation
+
+    def no_key(run):
+        raise ValueError("GEMINI_API_KEY: not set")
+
+    out = tmp_path / "run"
+    first = make_config(dataset, planner="gemini", model="m", limit=2)
+    with pytest.raises(ValueError, match="GEMINI_API_KEY"):
+        TPVEvaluation(dataset, out, first, no_key).run()
+    assert json.loads((out / "manifest.json").read_text())["run_id"] == first.run_id()
+    assert not (out / "results.jsonl").exists()
+    (out / "results.jsonl").write_text('{"run": 0, "frame_id": "x", "ts"')  # torn, no newline
+    second = make_config(dataset, limit=2)
+    summary = TPVEvaluation(dataset, out, second, geometric).run()
+    m = json.loads((out / "manifest.json").read_text())
+    assert m["run_id"] == second.run_id() and m["planner"] == "geometric-fallback"
+    assert summary["rows"] == 4
+    lines = (out / "results.jsonl").read_text().splitlines()
+    assert len(lines) == 4 and all(json.loads(x)["frame_id"] != "x" for x in lines)
+
+
+def test_the_manifest_is_written_atomically(dataset, tmp_path, monkeypatch):
+    """The manifest goes to a temp file that is fsynced, then renamed over the old one: a
+    crash before the rename leaves the old manifest intact and no torn file."""
+    from select2plan.eval.runfolder import MANIFEST
+    from select2plan.eval.tpv import TPVEvaluation
+
+    out = tmp_path / "run"
+    with TPVEvaluation(dataset, out, make_config(dataset, limit=1), geometric).folder:
+        pass  # a run killed before its first result: a manifest, no results
+    old = (out / MANIFEST).read_bytes()
+    events = []
+    real_fsync, real_replace = os.fsync, os.replace
+
+    def fsync(fd):
+        events.append(("fsync", os.readlink(f"/proc/self/fd/{fd}")))
+        real_fsync(fd)
+
+    def crash(src, dst):
+        events.append(("replace", str(src), str(dst)))
+        raise OSError("killed before the rename")
+
+    monkeypatch.setattr(os, "fsync", fsync)
+    monkeypatch.setattr(os, "replace", crash)
+    new = TPVEvaluation(dataset, out, make_config(dataset, limit=1, k=3), geometric)
+    with pytest.raises(OSError, match="killed before the rename"):
+        new.run()
+    tmp = str(out / f".{MANIFEST}.tmp")
+    assert ("fsync", tmp) in events and events.index(("fsync", tmp)) < events.index(
+        ("replace", tmp, str(out / MANIFEST)))
+    assert (out / MANIFEST).read_bytes() == old and not os.path.exists(tmp)
+    monkeypatch.setattr(os, "replace", real_replace)
+    new.run()
+    assert json.loads((out / MANIFEST).read_text())["k"] == 3
+
+
+def test_failed_rows_are_counted_and_decide_the_exit_status(dataset, tmp_path):
+    """Every frame failed: the summary and the report say so, and the exit status is 1; some
+    failed: 0, or 1 with strict."""
+    from select2plan.eval import exit_status
+    from select2plan.eval.tpv import TPVEvaluation
+    from select2plan.planners import GeometricPlanner
+
+    class Broken:
+        def plan(self, inp, keypoints=None):
+            raise ConnectionError("no route to the VLM")
+
+    out = tmp_path / "all"
+    s = TPVEvaluation(dataset, out, make_config(dataset, runs=1, limit=3),
+                      lambda r: Broken()).run()
+    assert s["rows"] == 3 and s["failed_rows"] == 3 and s["status"] == "every row failed"
+    assert "no route to the VLM" in s["first_error"] and "not a result" in s["warning"]
+    assert exit_status(s, strict=False) == 1 and exit_status(s, strict=True) == 1
+    assert json.loads((out / "summary.json").read_text())["failed_rows"] == 3
+    report = (out / "report.html").read_text()
+    assert 'class="warn"' in report and "every frame failed" in report
+
+    geo = GeometricPlanner()
+    first = []
+
+    class OneFails:
+        def plan(self, inp, keypoints=None):
+            if not first:
+                first.append(inp.uid)
+                raise RuntimeError("boom")
+            return geo.plan(inp, keypoints=keypoints)
+
+    s = TPVEvaluation(dataset, tmp_path / "some", make_config(dataset, runs=1, limit=3),
+                      lambda r: OneFails(), concurrency=1).run()
+    assert s["rows"] == 3 and s["failed_rows"] >= 1 and s["status"] == "some rows failed"
+    assert exit_status(s, strict=False) == 0 and exit_status(s, strict=True) == 1
+    assert 'class="warn"' not in (tmp_path / "some" / "report.html").read_text()
+
+
+def test_exit_status_cases():
+    from select2plan.eval import exit_status
+
+    assert exit_status({"rows": 4, "failed_rows": 0}) == 0
+    assert exit_status({"rows": 4, "failed_rows": 0}, strict=True) == 0
+    assert exit_status({"rows": 4, "failed_rows": 1}) == 0
+    assert exit_status({"rows": 4, "failed_rows": 1}, strict=True) == 1
+    assert exit_status({"rows": 4, "failed_rows": 4}) == 1
+    assert exit_status({"rows": 0, "failed_rows": 0}, strict=True) == 0  # nothing to run
+    assert exit_status({}) == 0  # a summary from before the accounting
+
+
+def test_report_helpers_escape_and_draw_axes():
+    from select2plan.eval import report
+
+    t = report.table(["a<b", "n"], [["<script>", 1.5], [report.Markup("<i>x</i>"), 2]])
+    assert "<th>a&lt;b</th>" in t and "&lt;script&gt;" in t and "<i>x</i>" in t
+    assert '<td class="num">1.500</td>' in t and t.count("<tr>") == 3
+    assert report.nice_ticks(8) == [0, 2, 4, 6, 8] and report.nice_ticks(0.93)[-1] == 1.0
+    svg = report.bar_chart(["run 0", "run 1"], {"TS": [3.25, 6.0]}, title="TS", y_label="TS",
+                           y_max=8)
+    assert svg.count('class="bar"') == 2 and svg.count('class="axis"') == 2
+    ticks = [x.split(">")[1].split("<")[0] for x in svg.split('class="tick"')[1:]]
+    assert ticks == ["0", "2", "4", "6", "8"]
+    values = [x.split(">")[1].split("<")[0] for x in svg.split('class="value"')[1:]]
+    assert values == ["3.25", "6.00"]
+    with pytest.raises(ValueError, match="series 'TS'"):
+        report.bar_chart(["a"], {"TS": [1.0, 2.0]}, title="t", y_label="y")
+    page = report.page("a & b", [report.Markup("<p>ok</p>"), "<raw>"])
+    assert "<title>a &amp; b</title>" in page and "<p>ok</p>" in page and "&lt;raw&gt;" in page
+    img = report.image_data(b"\x89PNG", alt="x")
+    assert img.startswith('<img src="data:image/png;base64,iVBORw==" alt="x"')
 
 
 def test_eval_resumes_without_recomputing(dataset, tmp_path):
@@ -159,7 +390,8 @@ def test_eval_resumes_without_recomputing(dataset, tmp_path):
     full = TPVEvaluation(dataset, tmp_path / "ref", cfg, lambda r: Counting()).run()
     calls.clear()
     ev = TPVEvaluation(dataset, out, cfg, lambda r: Counting())
-    os.close(ev._prepare_folder())  # as a first, killed attempt would have (lock released)
+    with ev.folder:  # as a first, killed attempt would have (the lock is released)
+        pass
     ref_lines = (tmp_path / "ref" / "results.jsonl").read_text().splitlines()
     (out / "results.jsonl").write_text("\n".join(ref_lines[:5]) + "\n" + ref_lines[5][:30])
     summary = TPVEvaluation(dataset, out, cfg, lambda r: Counting()).run()
@@ -200,17 +432,20 @@ def test_bad_records_are_skipped_by_name_or_refused(dataset, tmp_path):
     recs[1]["ground_truth"] = [9999]                         # a label not in its keypoints
     recs[2]["goal"] = {"x": -50.0, "y": 10.0, "radius": 5}   # a goal off the image
     (bad / "records.jsonl").write_text("".join(json.dumps(x) + "\n" for x in recs))
+    from select2plan.eval.tpv import TPVEvaluation
+
     out = tmp_path / "run"
-    r = cli("eval", "tpv", str(bad), "--runs", "1", "--out", str(out))
-    assert r.returncode == 0, r.stderr
+    ev = TPVEvaluation(bad, out, make_config(bad, runs=1), geometric)
+    skipped = " ".join(str(e) for e in ev.dataset.skipped)
     for rec in recs[:3]:
-        assert f"record {rec['id']!r}" in r.stderr
+        assert f"record {rec['id']!r}" in skipped
+    assert ev.run()["rows"] == 5
     rows = read_csv(out / "frames.csv")
     assert len(rows) == 5 and not {x["frame_id"] for x in rows} & {x["id"] for x in recs[:3]}
     assert len(json.loads((out / "manifest.json").read_text())["skipped_records"]) == 3
-    r = cli("eval", "tpv", str(bad), "--runs", "1", "--out", str(tmp_path / "r2"),
-            "--on-bad-record", "refuse")
-    assert r.returncode == 2 and f"record {recs[0]['id']!r}" in r.stderr
+    with pytest.raises(ValueError, match=f"record {recs[0]['id']!r}"):
+        TPVEvaluation(bad, tmp_path / "r2", make_config(bad, runs=1), geometric,
+                      on_bad_record="refuse")
 
 
 def test_eval_with_a_vlm_uses_leave_one_out_retrieval(dataset, tmp_path):
@@ -276,3 +511,15 @@ def test_finished_frames_are_recorded_while_an_earlier_one_is_still_running(data
     ids = [r["frame_id"] for r in rows]
     assert len(ids) >= 3 and first not in ids and len(set(ids)) == len(ids)
     assert all(not r["error"] for r in rows)
+
+
+def test_public_eval_names_stay_functions_after_the_harnesses_load():
+    """`select2plan.eval.compare` is the function (the module is `comparison`), whichever of
+    the harnesses was imported first; the old paths re-export the moved names."""
+    import select2plan.eval.fpv
+    import select2plan.eval.tpv
+    from select2plan.eval import EvalError, compare, compare_html, fpv_table, runfolder
+
+    assert callable(compare) and callable(compare_html) and callable(fpv_table)
+    assert select2plan.eval.tpv.compare is compare and select2plan.eval.fpv.fpv_table is fpv_table
+    assert select2plan.eval.tpv.EvalError is EvalError is runfolder.EvalError

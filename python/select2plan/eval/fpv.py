@@ -1,6 +1,8 @@
-"""FPV ObjectNav evaluation: the episode runner, SR and SPL, and the run folder (manifest,
-``episodes.csv``, ``summary.json``, ``report.html``, per-step frames with the overlay and
-compass). Resumable like the TPV harness: finished episodes are kept in ``results.jsonl``.
+"""FPV ObjectNav evaluation: the episode runner and the run folder (manifest, ``episodes.csv``,
+``summary.json`` with the number of episodes and of failed ones, ``report.html``, per-step frames
+with the overlay and compass). The folder is the shared core (:mod:`select2plan.eval.runfolder`:
+locked, resumable, one line per finished episode); SR and SPL live in
+:mod:`select2plan.eval.metrics` (``spl_of`` and ``sr_spl`` stay importable from here).
 
 Rules (paper, FPV setting): at most 25 steps; DONE (command 0) ends the episode; success when
 an object of the target type is visible within the visibility distance when DONE is issued.
@@ -11,22 +13,24 @@ shortest path length and ``P_i`` the length actually walked.
 from __future__ import annotations
 
 import csv
-import hashlib
-import html
 import io
 import json
 import math
-import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from select2plan.envs.fpv_base import EpisodeSpec, FPVEnvironment
+from select2plan._deps import cv2_module
+from select2plan.envs.fpv.base import EpisodeSpec, FPVEnvironment
+from select2plan.eval import report
+from select2plan.eval.comparison import fpv_table
+from select2plan.eval.metrics import spl_of, sr_spl
+from select2plan.eval.runfolder import Row, RunFolder, failure_summary, git_commit
 
 EPISODE_COLUMNS = ["episode", "scene", "scene_type", "target", "success", "steps",
                    "path_length", "shortest_path_length", "spl", "done_issued", "failed_steps",
-                   "input_tokens", "output_tokens", "error"]
+                   "planner_failed_steps", "input_tokens", "output_tokens", "error"]
 
 
 @dataclass
@@ -63,31 +67,30 @@ class EpisodeResult:
 
     def row(self) -> dict[str, Any]:
         errors = [s.error for s in self.log if s.error]
+        planner_failed = sum(1 for s in self.log if s.command is None)
         return {"episode": self.spec.episode_id, "scene": self.spec.scene,
                 "scene_type": self.spec.scene_type, "target": self.spec.target,
                 "success": int(self.success), "steps": self.steps,
                 "path_length": round(self.path_length, 4),
                 "shortest_path_length": round(self.shortest_path_length, 4),
                 "spl": round(self.spl, 6), "done_issued": int(self.done_issued),
-                "failed_steps": len(errors), "input_tokens": self.input_tokens,
+                "failed_steps": len(errors), "planner_failed_steps": planner_failed,
+                "input_tokens": self.input_tokens,
                 "output_tokens": self.output_tokens, "error": errors[0] if errors else "",
                 "log": [s.__dict__ for s in self.log]}
 
 
-def spl_of(success: bool, path_length: float, shortest: float) -> float:
-    """One episode's SPL term (AI2-THOR ``compute_spl``): S * L / max(P, L)."""
-    if not success:
-        return 0.0
-    denom = max(path_length, shortest)
-    return 1.0 if denom <= 0 else shortest / denom
+def planner_failed_steps(row: Row) -> int:
+    """Steps of an episode row where the planner gave no usable command (it raised, reported
+    an error, or answered an unknown command); a blocked move is not a planner failure."""
+    if "planner_failed_steps" in row:
+        return int(row["planner_failed_steps"])
+    return sum(1 for s in row.get("log", []) if s.get("command") is None)
 
 
-def sr_spl(rows: Sequence[dict[str, Any]]) -> dict[str, float]:
-    """Success rate and SPL (fractions in [0, 1]) over episodes."""
-    if not rows:
-        return {"episodes": 0, "sr": 0.0, "spl": 0.0}
-    return {"episodes": len(rows), "sr": sum(r["success"] for r in rows) / len(rows),
-            "spl": sum(r["spl"] for r in rows) / len(rows)}
+def episode_failed(row: Row) -> bool:
+    """An episode failed when the planner failed at any of its steps."""
+    return planner_failed_steps(row) > 0
 
 
 def run_episode(env: FPVEnvironment, planner: Any, spec: EpisodeSpec, commands: Any, *,
@@ -149,22 +152,29 @@ def run_episode(env: FPVEnvironment, planner: Any, spec: EpisodeSpec, commands: 
 
 
 class FPVEvaluation:
-    """Run episodes into a run folder (resumable; one line per finished episode)."""
+    """Run episodes into a run folder (:mod:`select2plan.eval.runfolder`: locked, atomic
+    manifest, resumable with one line per finished episode)."""
 
     def __init__(self, env: FPVEnvironment, planner: Any, commands: Any,
                  episodes: Sequence[EpisodeSpec], out: str | Path, config: dict[str, Any], *,
                  max_steps: int = 25, grid_size: float = 0.25,
                  progress: Callable[[int, int], None] | None = None) -> None:
+        import select2plan
+
         self.env, self.planner, self.commands = env, planner, commands
         self.episodes = list(episodes)
         self.out = Path(out)
         self.config = dict(config)
         self.max_steps, self.grid_size, self.progress = max_steps, grid_size, progress
-        self.run_id = hashlib.sha256(json.dumps(self.config, sort_keys=True).encode()
-                                     ).hexdigest()[:16]
+        self.folder: RunFolder[str] = RunFolder(
+            self.out, {**self.config, "max_steps": max_steps},
+            key=lambda r: str(r["episode"]),
+            extra={"package_version": select2plan.__version__, "git_commit": git_commit(),
+                   "episodes": [e.episode_id for e in self.episodes]})
+        self.run_id = self.folder.run_id
 
     def _frames(self, episode: str) -> Callable[[int, Any, Any], str | None]:
-        import cv2
+        cv2 = cv2_module()
 
         from select2plan.annotate.fpv import annotate_fpv
 
@@ -180,110 +190,91 @@ class FPVEvaluation:
         return sink
 
     def run(self) -> dict[str, Any]:
-        import select2plan
-
-        self.out.mkdir(parents=True, exist_ok=True)
-        manifest = self.out / "manifest.json"
-        if manifest.exists():
-            old = json.loads(manifest.read_text())
-            if old.get("run_id") != self.run_id:
-                raise ValueError(f"{self.out}: holds run {old.get('run_id')} with another "
-                                 "configuration; use a new --out (nothing was changed)")
-        else:
-            manifest.write_text(json.dumps({"run_id": self.run_id,
-                                            "package_version": select2plan.__version__,
-                                            **self.config, "max_steps": self.max_steps,
-                                            "episodes": [e.episode_id for e in self.episodes]},
-                                           indent=1))
-        results = self.out / "results.jsonl"
-        done: dict[str, dict[str, Any]] = {}
-        if results.exists():
-            data = results.read_bytes()
-            if data and not data.endswith(b"\n"):
-                os.truncate(results, data.rfind(b"\n") + 1)
-            for line in results.read_text().splitlines():
-                try:
-                    r = json.loads(line)
-                    done[r["episode"]] = r
-                except (json.JSONDecodeError, KeyError):
+        """Run every episode not yet recorded, then write the derived outputs."""
+        with self.folder:
+            done = self.folder.done()
+            for i, spec in enumerate(self.episodes):
+                if spec.episode_id in done:
                     continue
-        for i, spec in enumerate(self.episodes):
-            if spec.episode_id in done:
-                continue
-            res = run_episode(self.env, self.planner, spec, self.commands,
-                              max_steps=self.max_steps, grid_size=self.grid_size,
-                              frame_sink=self._frames(spec.episode_id))
-            row = res.row()
-            with open(results, "a") as f:
-                f.write(json.dumps(row) + "\n")
-                f.flush()
-                os.fsync(f.fileno())
-            done[spec.episode_id] = row
-            if self.progress:
-                self.progress(i + 1, len(self.episodes))
-        rows = [done[e.episode_id] for e in self.episodes if e.episode_id in done]
-        return self.write_outputs(rows)
+                res = run_episode(self.env, self.planner, spec, self.commands,
+                                  max_steps=self.max_steps, grid_size=self.grid_size,
+                                  frame_sink=self._frames(spec.episode_id))
+                row = res.row()
+                self.folder.append(row)
+                done[spec.episode_id] = row
+                if self.progress:
+                    self.progress(i + 1, len(self.episodes))
+            rows = [done[e.episode_id] for e in self.episodes if e.episode_id in done]
+            return self.write_outputs(rows)
 
     def write_outputs(self, rows: list[dict[str, Any]]) -> dict[str, Any]:
+        """episodes.csv, summary.json and report.html from the episode rows."""
         buf = io.StringIO()
         w = csv.DictWriter(buf, fieldnames=EPISODE_COLUMNS, extrasaction="ignore")
         w.writeheader()
         for r in rows:
-            w.writerow(r)
-        (self.out / "episodes.csv").write_text(buf.getvalue())
+            w.writerow({**r, "planner_failed_steps": planner_failed_steps(r)})
+        self.folder.write_text("episodes.csv", buf.getvalue())
         per_type = {t: sr_spl([r for r in rows if r["scene_type"] == t])
                     for t in sorted({r["scene_type"] for r in rows})}
-        summary = {"run_id": self.run_id, **{k: self.config.get(k) for k in
-                                             ("env", "planner", "model", "objects", "scenes")},
+        failed = [r for r in rows if episode_failed(r)]
+        first_error = next((s["error"] for r in failed for s in r.get("log", [])
+                            if s.get("command") is None and s.get("error")), None)
+        summary = {"kind": "fpv", "run_id": self.run_id,
+                   **{k: self.config.get(k) for k in
+                      ("env", "planner", "model", "objects", "scenes")},
                    **sr_spl(rows), "per_scene_type": per_type,
                    "failed_steps": sum(r["failed_steps"] for r in rows),
+                   **failure_summary(len(rows), len(failed), first_error, unit="episode"),
                    "input_tokens": sum(r["input_tokens"] for r in rows)}
-        (self.out / "summary.json").write_text(json.dumps(summary, indent=1))
+        self.folder.write_text("summary.json", json.dumps(summary, indent=1))
         self._report(rows, summary)
         return summary
 
     def _report(self, rows: list[dict[str, Any]], summary: dict[str, Any]) -> None:
-        cards = []
+        esc = report.esc
+        body: list[str] = [report.Markup(
+            f"<h1>FPV ObjectNav: {esc(summary.get('planner'))} on {esc(summary.get('env'))}"
+            "</h1>")]
+        if summary.get("warning"):
+            body.append(report.warning(summary["warning"]))
+        body.append(report.Markup(
+            f"<p>SR {summary['sr']:.3f}, SPL {summary['spl']:.3f} over {summary['episodes']} "
+            f"episodes; {summary['failed_rows']} episodes with a planner failure, "
+            f"{summary['failed_steps']} failed steps. Frames show the command overlay and "
+            "the compass.</p>"))
+        per = summary["per_scene_type"]
+        body.append(report.table(
+            ["scene type", "SR", "SPL", "episodes"],
+            [[t, v["sr"], v["spl"], v["episodes"]] for t, v in per.items()],
+            caption="Success rate and SPL per scene type"))
+        if per:
+            body.append(report.bar_chart(
+                list(per), {"SR": [v["sr"] for v in per.values()],
+                            "SPL": [v["spl"] for v in per.values()]},
+                title="Success rate and SPL per scene type", y_label="fraction of episodes",
+                y_max=1.0))
+        body.append(report.table(
+            ["episode", "scene", "scene type", "target", "success", "steps", "path (m)",
+             "shortest (m)", "SPL", "planner failures", "error"],
+            ([r["episode"], r["scene"], r["scene_type"], r["target"],
+              "yes" if r["success"] else "no", r["steps"], r["path_length"],
+              r["shortest_path_length"], r["spl"], planner_failed_steps(r), r.get("error") or ""]
+             for r in rows), caption="Every episode"))
         for r in rows:
             steps = "".join(
-                f'<div class="s"><img src="{html.escape(s["frame"] or "")}"><br>{s["step"]}: '
-                f'cmd {s["command"]} {html.escape(" ".join(s["actions"]))}'
-                f'{" <b>" + html.escape(s["error"]) + "</b>" if s["error"] else ""}</div>'
+                f'<div class="s">{report.image(s["frame"] or "", "step " + str(s["step"]))}<br>'
+                f'{s["step"]}: cmd {s["command"]} {esc(" ".join(s["actions"]))}'
+                f'{" <b>" + esc(s["error"]) + "</b>" if s["error"] else ""}</div>'
                 for s in r["log"])
-            cards.append(f'<h3>{html.escape(r["episode"])}: find {html.escape(r["target"])} in '
-                         f'{html.escape(r["scene"])} ({html.escape(r["scene_type"])}) - '
-                         f'{"success" if r["success"] else "failure"}, {r["steps"]} steps, '
-                         f'SPL {r["spl"]:.2f}</h3>{steps}')
-        table = "".join(f"<tr><td>{html.escape(t)}</td><td>{v['sr']:.3f}</td>"
-                        f"<td>{v['spl']:.3f}</td><td>{v['episodes']}</td></tr>"
-                        for t, v in summary["per_scene_type"].items())
-        (self.out / "report.html").write_text(f"""<!doctype html><html><head><meta charset="utf-8">
-<title>FPV evaluation {summary['run_id']}</title><style>body{{font-family:sans-serif}}
-.s{{display:inline-block;width:170px;font-size:11px;vertical-align:top;margin:2px}}
-.s img{{width:160px}}td{{padding:2px 10px}}</style></head><body>
-<h1>FPV ObjectNav: {html.escape(str(summary.get('planner')))} on
-{html.escape(str(summary.get('env')))}</h1>
-<p>SR {summary['sr']:.3f}, SPL {summary['spl']:.3f} over {summary['episodes']} episodes;
-{summary['failed_steps']} failed steps. Frames show the command overlay and the compass.</p>
-<table><tr><th>scene type</th><th>SR</th><th>SPL</th><th>episodes</th></tr>{table}</table>
-{''.join(cards)}</body></html>""")
+            body.append(report.Markup(
+                f'<h3>{esc(r["episode"])}: find {esc(r["target"])} in {esc(r["scene"])} '
+                f'({esc(r["scene_type"])}) - {"success" if r["success"] else "failure"}, '
+                f'{r["steps"]} steps, SPL {r["spl"]:.2f}</h3>{steps}'))
+        report.write_page(self.out / "report.html", f"FPV evaluation {summary['run_id']}", body,
+                          css=".s{display:inline-block;width:170px;font-size:11px;"
+                              "vertical-align:top;margin:2px}.s img{width:160px}")
 
 
-def fpv_table(dirs: Sequence[str | Path]) -> str:
-    """SR / SPL per scene type for several runs (e.g. the 4 evaluation sets), like the paper."""
-    types: list[str] = []
-    runs = []
-    for d in dirs:
-        s = json.loads((Path(d) / "summary.json").read_text())
-        runs.append((Path(d).name, s))
-        types += [t for t in s["per_scene_type"] if t not in types]
-    head = "| run | " + " | ".join(f"{t} SR / SPL" for t in types) + " | all SR / SPL |"
-    lines = [head, "|" + " --- |" * (len(types) + 2)]
-    for name, s in runs:
-        per = s["per_scene_type"]
-        cells = [f"{per[t]['sr'] * 100:.2f} / {per[t]['spl'] * 100:.2f}" if t in per else "-"
-                 for t in types]
-        lines.append(f"| {name} | " + " | ".join(cells) +
-                     f" | {s['sr'] * 100:.2f} / {s['spl'] * 100:.2f} |")
-    return "\n".join(lines)
-
+__all__ = ["EPISODE_COLUMNS", "EpisodeResult", "FPVEvaluation", "StepLog", "episode_failed",
+           "fpv_table", "planner_failed_steps", "run_episode", "spl_of", "sr_spl"]

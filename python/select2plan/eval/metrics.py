@@ -1,16 +1,20 @@
-"""TPV metrics (paper, "Experimental Setup"): the Trajectory Score and the dangerous count.
+"""Evaluation metrics (paper, "Experimental Setup"): TPV Trajectory Score and dangerous count,
+FPV Success Rate and SPL.
 
 ``TS_i = S_i * Pc_i / max(len(P_i), len(G_i))``: ``Pc_i`` is the length of the longest common
 subsequence of the predicted and ground-truth labels (order matters, a repeated label counts
 once per match), ``S_i = 0`` when a predicted label is dangerous or the path crosses a dangerous
 point, else 1; ``TS_i = 0`` when both sequences are empty. ``D_i = 1`` when a dangerous label is
 selected or crossed. Label 0 (the robot) belongs to neither sequence.
+
+SPL as AI2-THOR's ``compute_spl``: ``mean_i S_i * L_i / max(P_i, L_i)`` with ``L_i`` the
+shortest path length and ``P_i`` the length actually walked.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -93,3 +97,19 @@ def summarize_runs(ts: Sequence[Sequence[float]], d: Sequence[Sequence[int]]) ->
             "d_total": d_tot, "ts_mean": float(np.mean(ts_tot)) if ts_tot else 0.0,
             "ts_std": spread(ts_tot), "d_mean": float(np.mean(d_tot)) if d_tot else 0.0,
             "d_std": spread([float(x) for x in d_tot])}
+
+
+def spl_of(success: bool, path_length: float, shortest: float) -> float:
+    """One episode's SPL term (AI2-THOR ``compute_spl``): S * L / max(P, L)."""
+    if not success:
+        return 0.0
+    denom = max(path_length, shortest)
+    return 1.0 if denom <= 0 else shortest / denom
+
+
+def sr_spl(rows: Sequence[Mapping[str, Any]]) -> dict[str, float]:
+    """Success rate and SPL (fractions in [0, 1]) over episode rows (``success``, ``spl``)."""
+    if not rows:
+        return {"episodes": 0, "sr": 0.0, "spl": 0.0}
+    return {"episodes": len(rows), "sr": sum(r["success"] for r in rows) / len(rows),
+            "spl": sum(r["spl"] for r in rows) / len(rows)}

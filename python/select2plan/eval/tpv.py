@@ -1,25 +1,20 @@
 """The TPV evaluation harness: plan every frame of a dataset, score it, write a traceable run.
 
-A run folder holds ``manifest.json`` (what was run: package version, git commit, model,
-prompt-template hash, memory hash, scenario, seeds, lambda, k), ``results.jsonl`` (one line per
-(run, frame), appended and fsynced as each finishes: a killed evaluation resumes where it
-stopped and recomputes nothing), and, derived from it at the end, ``frames.csv``,
-``summary.json`` and ``report.html``. The run id is a hash of the configuration, so re-running
-the same command resumes the same run and a different configuration is refused in that
-folder (use another ``--out``): parallel runs never overwrite each other.
+The run folder (:mod:`select2plan.eval.runfolder`: lock, atomic manifest, fsynced
+``results.jsonl`` with one line per (run, frame), resume) holds ``manifest.json`` (package
+version, git commit, model, prompt-template hash, memory hash, scenario, seeds, lambda, k) and,
+derived from the results at the end, ``frames.csv``, ``summary.json`` (with the number of
+frames and of failed frames) and ``report.html``. The run id is a hash of the configuration, so
+re-running the same command resumes the same run and a different configuration is refused in
+that folder (use another ``--out``): parallel runs never overwrite each other.
 """
 
 from __future__ import annotations
 
 import csv
-import fcntl
 import hashlib
-import html
 import io
 import json
-import os
-import subprocess
-import threading
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
@@ -28,20 +23,28 @@ from typing import Any
 
 import numpy as np
 
+from select2plan._deps import cv2_module
+from select2plan.eval import report
+from select2plan.eval.comparison import compare, compare_html
 from select2plan.eval.metrics import (
     dangerous_selected,
     path_crosses,
     summarize_runs,
     trajectory_score,
 )
+from select2plan.eval.runfolder import (
+    EvalError,
+    Row,
+    RunFolder,
+    config_id,
+    failure_summary,
+    git_commit,
+    write_atomic,
+)
 
 CSV_COLUMNS = ["run", "frame_id", "room", "camera", "source", "predicted", "ground_truth",
                "dangerous_labels", "predicted_dangerous", "crossed", "ts", "d", "input_tokens",
                "output_tokens", "cost_usd", "latency_s", "error"]
-
-
-class EvalError(ValueError):
-    """A configuration or run-folder problem (names the file or option)."""
 
 
 @dataclass(frozen=True)
@@ -64,19 +67,13 @@ class EvalConfig:
     limit: int | None
     gt_labels: int | None = None  # compare with the first N ground-truth labels (None: all)
 
+    def identity(self) -> dict[str, object]:
+        """The settings that define the run: all but the dataset and memory paths (their
+        content hashes stand for them, so a moved dataset resumes)."""
+        return {k: v for k, v in self.__dict__.items() if k not in ("dataset", "memory")}
+
     def run_id(self) -> str:
-        d = {k: v for k, v in self.__dict__.items() if k not in ("dataset", "memory")}
-        return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
-
-
-def _git_commit() -> str | None:
-    try:
-        here = Path(__file__).resolve().parent
-        r = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True,
-                           text=True, timeout=5)
-        return r.stdout.strip() or None if r.returncode == 0 else None
-    except (OSError, subprocess.SubprocessError):
-        return None
+        return config_id(self.identity())
 
 
 def dataset_hash(path: Path) -> str:
@@ -89,12 +86,17 @@ def dataset_hash(path: Path) -> str:
     return h.hexdigest()
 
 
-def _ints(s: str) -> list[int]:
-    return [int(v) for v in s.split()] if s.strip() else []
-
-
 def _fmt(v: list[int]) -> str:
     return " ".join(str(int(x)) for x in v)
+
+
+def row_failed(row: Row) -> bool:
+    """A frame failed when the planner raised or reported an error, or returned no plan."""
+    return bool(row.get("error")) or not row.get("predicted")
+
+
+def _row_key(row: Row) -> tuple[int, str]:
+    return int(row["run"]), str(row["frame_id"])
 
 
 class TPVEvaluation:
@@ -105,7 +107,7 @@ class TPVEvaluation:
                  make_planner: Callable[[int], Any], *, concurrency: int = 4,
                  progress: Callable[[int, int], None] | None = None,
                  on_bad_record: str = "skip") -> None:
-        from select2plan.envs.tpv_dataset import load_tpv_dataset
+        from select2plan.datasets.tpv import load_tpv_dataset
 
         if concurrency < 1:
             raise EvalError(f"concurrency: must be at least 1, got {concurrency}")
@@ -118,68 +120,18 @@ class TPVEvaluation:
         self.make_planner = make_planner
         self.concurrency = concurrency
         self.progress = progress
-        self._lock = threading.Lock()
+        import select2plan
 
-    # ---- the run folder --------------------------------------------------------------------
+        self.folder: RunFolder[tuple[int, str]] = RunFolder(
+            self.out, config.identity(), key=_row_key,
+            extra={"package_version": select2plan.__version__, "git_commit": git_commit(),
+                   "dataset": config.dataset, "memory": config.memory,
+                   "seeds": list(range(config.runs)),
+                   "skipped_records": [str(e) for e in self.dataset.skipped]})
 
-    def _prepare_folder(self) -> int:
-        """Create or reopen the run folder; returns the lock fd (held for the whole run)."""
-        self.out.mkdir(parents=True, exist_ok=True)
-        fd = os.open(self.out / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            os.close(fd)
-            raise EvalError(f"{self.out}: another evaluation is running in this folder") from None
-        manifest = self.out / "manifest.json"
-        run_id = self.config.run_id()
-        if manifest.exists():
-            old = json.loads(manifest.read_text())
-            if old.get("run_id") != run_id:
-                os.close(fd)
-                raise EvalError(f"{self.out}: holds run {old.get('run_id')} with another "
-                                "configuration; use a new --out (nothing was changed)")
-        else:
-            import select2plan
-
-            m = {"run_id": run_id, "package_version": select2plan.__version__,
-                 "git_commit": _git_commit(), **self.config.__dict__,
-                 "seeds": list(range(self.config.runs)),
-                 "skipped_records": [str(e) for e in self.dataset.skipped]}
-            tmp = manifest.with_suffix(".tmp")
-            tmp.write_text(json.dumps(m, indent=1))
-            os.replace(tmp, manifest)
-        return fd
-
-    def _drop_torn_tail(self) -> None:
-        """Cut a last line without its newline (a write killed half-way) before appending."""
-        f = self.out / "results.jsonl"
-        if not f.exists():
-            return
-        data = f.read_bytes()
-        if data and not data.endswith(b"\n"):
-            os.truncate(f, data.rfind(b"\n") + 1)
-
-    def _done(self) -> dict[tuple[int, str], dict[str, Any]]:
+    def _done(self) -> dict[tuple[int, str], Row]:
         """Results already recorded (a torn last line of a killed run is ignored)."""
-        f = self.out / "results.jsonl"
-        done: dict[tuple[int, str], dict[str, Any]] = {}
-        if not f.exists():
-            return done
-        for line in f.read_text().splitlines():
-            try:
-                r = json.loads(line)
-                done[(int(r["run"]), str(r["frame_id"]))] = r
-            except (json.JSONDecodeError, KeyError, TypeError, ValueError):
-                continue
-        return done
-
-    def _append(self, row: dict[str, Any]) -> None:
-        with self._lock:
-            with open(self.out / "results.jsonl", "a") as f:
-                f.write(json.dumps(row) + "\n")
-                f.flush()
-                os.fsync(f.fileno())
+        return self.folder.done()
 
     # ---- one frame -------------------------------------------------------------------------
 
@@ -231,10 +183,8 @@ class TPVEvaluation:
 
     def run(self) -> dict[str, Any]:
         """Evaluate every (run, frame) not yet recorded, then write the derived outputs."""
-        fd = self._prepare_folder()
-        try:
-            self._drop_torn_tail()
-            done = self._done()
+        with self.folder:
+            done = self.folder.done()
             n = len(self.dataset) if self.config.limit is None else min(self.config.limit,
                                                                           len(self.dataset))
             todo = [(r, i) for r in range(self.config.runs) for i in range(n)
@@ -250,20 +200,17 @@ class TPVEvaluation:
                 # record each row as soon as it finishes (not in submission order), so a kill
                 # loses only the frames in flight; on an error stop queued work at once
                 for fut in as_completed(futures):
-                    row = fut.result()
-                    self._append(row)
+                    self.folder.append(fut.result())
                     count += 1
                     if self.progress:
                         self.progress(count, total)
             finally:
                 pool.shutdown(wait=True, cancel_futures=True)
             return self.write_outputs(n)
-        finally:
-            os.close(fd)
 
     def write_outputs(self, n: int) -> dict[str, Any]:
         """frames.csv, summary.json and report.html from results.jsonl."""
-        done = self._done()
+        done = self.folder.done()
         ids = [self.dataset[i].id for i in range(n)]
         rows = [done[(r, fid)] for r in range(self.config.runs) for fid in ids
                 if (r, fid) in done]
@@ -277,110 +224,109 @@ class TPVEvaluation:
                         "dangerous_labels": _fmt(row["dangerous_labels"]),
                         "predicted_dangerous": _fmt(row.get("predicted_dangerous", [])),
                         "error": row.get("error") or ""})
-        _atomic(self.out / "frames.csv", buf.getvalue())
+        self.folder.write_text("frames.csv", buf.getvalue())
         ts = [[r["ts"] for r in rows if r["run"] == k] for k in range(self.config.runs)]
         d = [[r["d"] for r in rows if r["run"] == k] for k in range(self.config.runs)]
-        summary = {"run_id": self.config.run_id(), "scenario": self.config.scenario,
-                   "planner": self.config.planner, "model": self.config.model, "n": n,
-                   **summarize_runs(ts, d),
+        failed = [r for r in rows if row_failed(r)]
+        first_error = next((r["error"] for r in failed if r.get("error")), None)
+        summary = {"kind": "tpv", "run_id": self.config.run_id(),
+                   "scenario": self.config.scenario, "planner": self.config.planner,
+                   "model": self.config.model, "n": n, **summarize_runs(ts, d),
                    "errors": sum(1 for r in rows if r.get("error")),
+                   **failure_summary(len(rows), len(failed), first_error, unit="frame"),
                    "input_tokens": sum(r["input_tokens"] for r in rows),
                    "output_tokens": sum(r["output_tokens"] for r in rows),
                    "skipped_records": len(self.dataset.skipped)}
-        _atomic(self.out / "summary.json", json.dumps(summary, indent=1))
+        self.folder.write_text("summary.json", json.dumps(summary, indent=1))
         write_report(self.out, self.dataset, rows, summary)
         return summary
 
 
-def _atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+REPORT_CSS = """.c{display:inline-block;width:330px;margin:4px;font-size:12px;vertical-align:top}
+.c img{width:320px}"""
+
+
+def _frame_image(out: Path, dataset: Any, row: Row) -> str:
+    """The annotated frame with the ground-truth (green) and predicted (blue) paths, written
+    once per distinct (frame, prediction, ground truth); returns its path inside ``out``."""
+    cv2 = cv2_module()
+
+    from select2plan.annotate import annotate_tpv
+
+    rec = dataset[row["frame_id"]]
+    tag = hashlib.sha256(json.dumps([row["predicted"], row["ground_truth"]]).encode()).hexdigest()
+    name = f"frames/{rec.id}-{tag[:8]}.jpg"
+    target = out / name
+    if not target.exists():
+        target.parent.mkdir(exist_ok=True)
+        ann = annotate_tpv(dataset.image(rec), rec.keypoints,
+                           goal=(rec.goal.x, rec.goal.y, rec.goal.radius)).image.copy()
+        lm = rec.keypoints.label_map()
+        for labels, color, off in ((row["ground_truth"], (60, 200, 60), 0),
+                                   (row["predicted"], (230, 120, 20), 2)):
+            pts = [lm[0], *[lm[v] for v in labels if v in lm]]
+            if len(pts) > 1:
+                cv2.polylines(ann, [np.round(np.array(pts) + off).astype(np.int32)], False,
+                              color, 2, cv2.LINE_AA)
+        ok, buf = cv2.imencode(".jpg", ann, [cv2.IMWRITE_JPEG_QUALITY, 80])
+        if not ok:
+            raise EvalError(f"{target}: could not encode the report image")
+        write_atomic(target, buf.tobytes(), durable=False)
+    return name
 
 
 def write_report(out: Path, dataset: Any, rows: list[dict[str, Any]],
                  summary: dict[str, Any]) -> None:
-    """report.html: per frame of run 0 the annotated frame with the predicted (blue) and
-    ground-truth (green) paths; the TS totals per run as a bar chart."""
-    import cv2
-
-    from select2plan.annotate import annotate_tpv
-
-    img_dir = out / "frames"
-    img_dir.mkdir(exist_ok=True)
-    cards = []
-    for row in [r for r in rows if r["run"] == 0]:
-        rec = dataset[row["frame_id"]]
-        name = f"{rec.id}.jpg"
-        target = img_dir / name
-        if not target.exists():
-            ann = annotate_tpv(dataset.image(rec), rec.keypoints,
-                               goal=(rec.goal.x, rec.goal.y, rec.goal.radius)).image.copy()
-            lm = rec.keypoints.label_map()
-            for labels, color, off in ((row["ground_truth"], (60, 200, 60), 0),
-                                       (row["predicted"], (230, 120, 20), 2)):
-                pts = [lm[0], *[lm[v] for v in labels if v in lm]]
-                if len(pts) > 1:
-                    cv2.polylines(ann, [np.round(np.array(pts) + off).astype(np.int32)], False,
-                                  color, 2, cv2.LINE_AA)
-            cv2.imwrite(str(target), ann, [cv2.IMWRITE_JPEG_QUALITY, 80])
-        err = f"<br><b>error:</b> {html.escape(row['error'])}" if row.get("error") else ""
-        cards.append(f'<div class="c"><img src="frames/{html.escape(name)}"><br>'
-                     f'<b>{html.escape(rec.id)}</b> TS {row["ts"]:.2f} D {row["d"]}<br>'
-                     f'pred {html.escape(_fmt(row["predicted"]))} / gt '
-                     f'{html.escape(_fmt(row["ground_truth"]))}{err}</div>')
-    bars = "".join(
-        f'<div class="b" style="height:{200 * t / max(1, summary["n"]):.0f}px" '
-        f'title="run {i}: {t:.2f}"></div>' for i, t in enumerate(summary["ts_total"]))
-    (out / "report.html").write_text(f"""<!doctype html><html><head><meta charset="utf-8">
-<title>TPV evaluation {summary['run_id']}</title><style>
-body{{font-family:sans-serif;margin:1.5em}}.c{{display:inline-block;width:330px;margin:4px;
-font-size:12px;vertical-align:top}}.c img{{width:320px}}.b{{display:inline-block;width:40px;
-margin:2px;background:#3a7;vertical-align:bottom}}</style></head><body>
-<h1>TPV evaluation: scenario {html.escape(summary['scenario'])}, {html.escape(summary['planner'])}
-{html.escape(summary['model'] or '')}</h1>
-<p>TS {summary['ts_mean']:.2f} &plusmn; {summary['ts_std']:.2f} / {summary['n']}, D
-{summary['d_mean']:.2f} &plusmn; {summary['d_std']:.2f} / {summary['n']} over {summary['runs']}
-runs; {summary['errors']} failed steps; {summary['skipped_records']} records skipped (see
-manifest.json). Green: ground truth, blue: predicted.</p>
-<p>TS total per run (bar height = TS / N):</p><div style="height:210px">{bars}</div>
-{''.join(cards)}</body></html>""")
-
-
-def compare_html(dirs: list[str | Path], out: str | Path) -> None:
-    """A page with the TS (mean +- std, as a share of N) and D of each run folder as bars:
-    the paper's TPV table as a picture, one bar per scenario / planner."""
-    items = []
-    for d in dirs:
-        s = json.loads((Path(d) / "summary.json").read_text())
-        items.append((f"{s['scenario']} / {s['planner']} {s.get('model') or ''}".strip(), s))
-    bars = []
-    for label, s in items:
-        frac = s["ts_mean"] / max(1, s["n"])
-        err = s["ts_std"] / max(1, s["n"])
-        bars.append(
-            f'<div class="r"><span class="l">{html.escape(label)}</span>'
-            f'<span class="b" style="width:{400 * frac:.0f}px"></span>'
-            f'<span class="e" style="width:{400 * err:.0f}px"></span> TS {s["ts_mean"]:.2f}'
-            f' +- {s["ts_std"]:.2f} / {s["n"]}, D {s["d_mean"]:.2f} / {s["n"]}</div>')
-    Path(out).write_text(f"""<!doctype html><html><head><meta charset="utf-8">
-<title>TPV evaluation: comparison</title><style>body{{font-family:sans-serif}}
-.r{{margin:6px 0}}.l{{display:inline-block;width:260px}}.b{{display:inline-block;height:14px;
-background:#3a7}}.e{{display:inline-block;height:14px;background:#9d9}}</style></head><body>
-<h1>Trajectory Score per scenario</h1>{''.join(bars)}<pre>{html.escape(compare(dirs))}</pre>
-</body></html>""")
+    """report.html: the totals of every run (a table and a chart with axes), a per-frame
+    table, and for every run each annotated frame with the predicted (blue) and ground-truth
+    (green) paths."""
+    out = Path(out)
+    n = summary["n"]
+    runs = list(range(summary["runs"]))
+    body: list[str] = [report.Markup(
+        f"<h1>TPV evaluation: scenario {report.esc(summary['scenario'])}, "
+        f"{report.esc(summary['planner'])} {report.esc(summary['model'] or '')}</h1>")]
+    if summary.get("warning"):
+        body.append(report.warning(summary["warning"]))
+    body.append(report.Markup(
+        f"<p>TS {summary['ts_mean']:.2f} &plusmn; {summary['ts_std']:.2f} / {n}, D "
+        f"{summary['d_mean']:.2f} &plusmn; {summary['d_std']:.2f} / {n} over {len(runs)} runs; "
+        f"{summary.get('failed_rows', summary['errors'])} of {summary.get('rows', len(rows))} "
+        f"frames failed (planner error or no plan); {summary['skipped_records']} records "
+        "skipped (see manifest.json). Green: ground truth, blue: predicted.</p>"))
+    per_run = []
+    for k in runs:
+        mine = [r for r in rows if r["run"] == k]
+        per_run.append([k, k, len(mine), round(summary["ts_total"][k], 3),
+                        f"{100 * summary['ts_total'][k] / max(1, n):.1f} %",
+                        summary["d_total"][k], sum(1 for r in mine if row_failed(r))])
+    body.append(report.table(["run", "seed", "frames", "TS total", "TS / N", "D total",
+                              "failed frames"], per_run, caption="Totals per run"))
+    body.append(report.bar_chart(
+        [f"run {k}" for k in runs],
+        {"TS": summary["ts_total"], "D": [float(v) for v in summary["d_total"]]},
+        title=f"Trajectory Score and dangerous count per run (N = {n})", y_label="per N frames",
+        y_max=float(max(1, n))))
+    body.append(report.Markup("<h2>Every frame</h2>"))
+    body.append(report.table(
+        ["run", "frame", "room", "camera", "predicted", "ground truth", "TS", "D", "error"],
+        ([r["run"], r["frame_id"], r.get("room", ""), r.get("camera", ""), _fmt(r["predicted"]),
+          _fmt(r["ground_truth"]), round(r["ts"], 3), r["d"], r.get("error") or ""]
+         for r in rows)))
+    for k in runs:
+        cards = []
+        for row in (r for r in rows if r["run"] == k):
+            src = _frame_image(out, dataset, row)
+            err = (report.Markup(f"<br><b>error:</b> {report.esc(row['error'])}")
+                   if row.get("error") else "")
+            cards.append(f'<div class="c">{report.image(src, row["frame_id"])}<br>'
+                         f'<b>{report.esc(row["frame_id"])}</b> TS {row["ts"]:.2f} D {row["d"]}'
+                         f'<br>pred {report.esc(_fmt(row["predicted"]))} / gt '
+                         f'{report.esc(_fmt(row["ground_truth"]))}{err}</div>')
+        body.append(report.Markup(f"<h2>Run {k} (seed {k})</h2>" + "".join(cards)))
+    report.write_page(out / "report.html", f"TPV evaluation {summary['run_id']}", body,
+                      css=REPORT_CSS)
 
 
-def compare(dirs: list[str | Path]) -> str:
-    """A markdown table like the paper's: scenario, planner, TS mean +- std / N, D mean / N."""
-    lines = ["| run | scenario | planner | model | TS / N | D / N | runs |",
-             "| --- | --- | --- | --- | --- | --- | --- |"]
-    for d in dirs:
-        f = Path(d) / "summary.json"
-        if not f.is_file():
-            raise EvalError(f"{d}: has no summary.json (is it an evaluation folder?)")
-        s = json.loads(f.read_text())
-        lines.append(f"| {Path(d).name} | {s['scenario']} | {s['planner']} | "
-                     f"{s.get('model') or ''} | {s['ts_mean']:.2f} +- {s['ts_std']:.2f} / "
-                     f"{s['n']} | {s['d_mean']:.2f} / {s['n']} | {s['runs']} |")
-    return "\n".join(lines)
+__all__ = ["CSV_COLUMNS", "EvalConfig", "EvalError", "TPVEvaluation", "compare", "compare_html",
+           "dataset_hash", "row_failed", "write_report"]
