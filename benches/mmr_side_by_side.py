@@ -7,7 +7,8 @@ the memory-bandwidth floor: reading the memory once). Contenders run interleaved
     python benches/mmr_side_by_side.py --quick              # a small grid (a minute)
     python benches/mmr_side_by_side.py --n 1000000 --d 768 --k 10 --lam 0.5
 
-Needs `pip install ".[bench]"` for LangChain (run up to N = 10k, as it is O(k * N * |C|)).
+LangChain's `maximal_marginal_relevance` is a contender (up to N = 10k, as it is O(k * N * |C|)):
+it needs `pip install "select2plan[bench]"`, or pass --no-langchain to leave it out.
 """
 
 from __future__ import annotations
@@ -21,17 +22,27 @@ import subprocess
 import sys
 import textwrap
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 import select2plan
+from select2plan._deps import require
 from select2plan._mmr_numpy import mmr_numpy
+from select2plan.errors import MissingDependencyError
 
-try:
-    from langchain_core.vectorstores.utils import maximal_marginal_relevance as lc_mmr
-except ImportError:  # the bench extra is not installed
-    lc_mmr = None
+#: LangChain's MMR, ``(query, embeddings list, lambda_mult=, k=) -> indices``.
+LangChainMMR = Callable[..., list[int]]
+
+
+def langchain_mmr() -> LangChainMMR:
+    """LangChain's ``maximal_marginal_relevance``; exits with one line when it is missing."""
+    try:
+        utils = require("langchain_core.vectorstores.utils", "the LangChain contender")
+    except MissingDependencyError as e:
+        sys.exit(f"{Path(__file__).name}: {e} (or pass --no-langchain to leave it out)")
+    return utils.maximal_marginal_relevance
 
 
 def clustered_unit_vectors(n: int, d: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -63,7 +74,7 @@ def best_of(fns: dict, repeat: int) -> dict[str, float]:
     return best
 
 
-def contenders(e, q, k, lam, idx32, idx16, e_list) -> dict:
+def contenders(e, q, k, lam, idx32, idx16, e_list, lc_mmr: LangChainMMR | None) -> dict:
     """The functions to time for one (memory, k, lambda) point."""
     fns = {
         "floor": lambda: e @ q,
@@ -73,13 +84,13 @@ def contenders(e, q, k, lam, idx32, idx16, e_list) -> dict:
     }
     if idx32 is not None:
         fns["idx_f32"] = lambda: idx32.mmr(q, k, lam)
-    if e_list is not None:
+    if e_list is not None and lc_mmr is not None:
         fns["langchain"] = lambda: lc_mmr(q, e_list, lambda_mult=lam, k=k)
     return fns
 
 
 def run_grid(ns, ds, ks, lams, repeat_small: int, repeat_large: int, out_rows: list,
-             skip_f32_index_above: int):
+             skip_f32_index_above: int, lc_mmr: LangChainMMR | None):
     print(f"{'N':>8} {'d':>5} {'k':>3} {'lam':>4} | {'floor ms':>8} | passes: "
           f"{'numpy':>7} {'langch':>7} {'s2p.mmr':>7} {'idx f32':>7} {'idx f16':>7} | "
           f"speed-up vs numpy: {'mmr':>6} {'f32':>6} {'f16':>6} {'vs LC':>7}", flush=True)
@@ -92,7 +103,7 @@ def run_grid(ns, ds, ks, lams, repeat_small: int, repeat_large: int, out_rows: l
             repeat = repeat_small if n <= 100_000 else repeat_large
             for k in ks:
                 for lam in lams:
-                    fns = contenders(e, q, k, lam, idx32, idx16, e_list)
+                    fns = contenders(e, q, k, lam, idx32, idx16, e_list, lc_mmr)
                     t = best_of(fns, repeat)
                     # Same answer check (exactness is tested in tests/; this guards the bench).
                     ref = select2plan.mmr(e, q, k, lam)[0]
@@ -165,7 +176,10 @@ def main() -> None:
     ap.add_argument("--repeat-large", type=int, default=3, help="repeats for N > 100k")
     ap.add_argument("--json", type=Path, help="write every measurement to this file")
     ap.add_argument("--no-memory-check", action="store_true")
+    ap.add_argument("--no-langchain", action="store_true",
+                    help="leave out the LangChain contender (no bench extra needed)")
     a = ap.parse_args()
+    lc_mmr = None if a.no_langchain else langchain_mmr()
     if a.quick:
         ns, ds, ks, lams = [1_000, 10_000, 100_000], [768], [10], [0.5]
     else:
@@ -176,9 +190,10 @@ def main() -> None:
     print(f"select2plan {select2plan.__version__}, numpy {np.__version__}, "
           f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores "
           f"(rayon threads {threads}), langchain-core "
-          f"{'yes' if lc_mmr is not None else 'not installed'}")
+          f"{'yes' if lc_mmr is not None else 'left out (--no-langchain)'}")
     rows: list = []
-    run_grid(ns, ds, ks, lams, a.repeat, a.repeat_large, rows, skip_f32_index_above=1_000_000)
+    run_grid(ns, ds, ks, lams, a.repeat, a.repeat_large, rows, skip_f32_index_above=1_000_000,
+             lc_mmr=lc_mmr)
     result = {"rows": rows}
     if not a.no_memory_check:
         n = max(ns)

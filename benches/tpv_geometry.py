@@ -7,10 +7,13 @@
    DIST_MASK_PRECISE, then the ring grid filtered with numpy), on the same 1920x1080 mask;
    both results are checked equal. Also the full exact EDT: `select2plan.floor_clearance` vs
    OpenCV.
-2. Tracking: `PathTracker` vs the pure-pursuit baseline of `tests/test_tracking.py` (best
-   look-ahead of a grid) on random piecewise paths (turns up to 120 degrees, start heading
-   error up to 60), same unicycle, limits and goal test; error = distance of every simulated
-   pose to the reference polyline.
+2. Tracking: `PathTracker` vs pure pursuit (best look-ahead of a grid) on random piecewise
+   paths (turns up to 120 degrees, start heading error up to 60), same unicycle, limits and
+   goal test; error = distance of every simulated pose to the reference polyline.
+
+The bench needs only the package (numpy, OpenCV): the path generator, the pure-pursuit baseline
+and the ring count below are copies of the ones in tests/test_tracking.py and
+tests/test_keypoints.py (the tests assert on them; this script only times them).
 """
 
 from __future__ import annotations
@@ -21,22 +24,108 @@ import sys
 import time
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 import select2plan
+from select2plan import Unicycle
+from select2plan._deps import cv2_module
+from select2plan.errors import MissingDependencyError
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from test_keypoints import ring_count  # noqa: E402
-from test_tracking import (  # noqa: E402
-    DT,
-    GOAL_TOL,
-    OMEGA_MAX,
-    V_MAX,
-    distance_to_polyline,
-    random_path,
-    run_pure_pursuit,
-)
+try:
+    cv2 = cv2_module()
+except MissingDependencyError as e:  # one line, no traceback
+    sys.exit(f"{Path(__file__).name}: {e}")
+
+V_MAX, OMEGA_MAX, GOAL_TOL, DT = 0.5, 2.0, 0.05, 0.02
+
+
+def random_path(rng: np.random.Generator) -> tuple[np.ndarray, tuple[float, float, float]]:
+    """2-5 segments of 0.5-2 m, turns up to 120 degrees, start heading error up to 60."""
+    n = int(rng.integers(2, 6))
+    heading = rng.uniform(-math.pi, math.pi)
+    pts = [np.zeros(2)]
+    first = heading
+    for i in range(n):
+        if i:
+            heading += math.radians(rng.uniform(-120, 120))
+        pts.append(pts[-1] + rng.uniform(0.5, 2.0) * np.array([math.cos(heading),
+                                                               math.sin(heading)]))
+    start = (0.0, 0.0, first + math.radians(rng.uniform(-60, 60)))
+    return np.array(pts[1:]), start
+
+
+def distance_to_polyline(p: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """Distance of each point of p [T, 2] to the polyline [K, 2] (the error both trackers are
+    judged by; independent of what either tracker reports)."""
+    a, b = poly[:-1], poly[1:]
+    ab = b - a
+    t = np.clip(((p[:, None] - a[None]) * ab[None]).sum(-1) / (ab ** 2).sum(-1)[None], 0, 1)
+    proj = a[None] + t[..., None] * ab[None]
+    return np.sqrt(((p[:, None] - proj) ** 2).sum(-1)).min(1)
+
+
+class PurePursuit:
+    """Baseline: pure pursuit (Coulter, CMU-RI-TR-92-01, 1992) with look-ahead L along the path,
+    the same speed limits, the same turn-in-place and slow-down rules, the same goal test."""
+
+    def __init__(self, poly: np.ndarray, lookahead: float):
+        self.poly = poly
+        self.seg = np.diff(poly, axis=0)
+        self.len = np.hypot(*self.seg.T)
+        self.cum = np.concatenate([[0], np.cumsum(self.len)])
+        self.L = lookahead
+        self.s = 0.0  # progress along the path (monotone)
+
+    def _point_at(self, s: float) -> np.ndarray:
+        s = min(s, self.cum[-1])
+        i = min(int(np.searchsorted(self.cum, s, side="right")) - 1, len(self.len) - 1)
+        return self.poly[i] + (s - self.cum[i]) / self.len[i] * self.seg[i]
+
+    def step(self, x: float, y: float, th: float) -> tuple[float, float, bool]:
+        goal = self.poly[-1]
+        d_goal = math.hypot(goal[0] - x, goal[1] - y)
+        if d_goal <= GOAL_TOL:
+            return 0.0, 0.0, True
+        # progress = the nearest projection within 1 m ahead of the current progress
+        p, a = np.array([x, y]), self.poly[:-1]
+        t = np.clip(((p - a) * self.seg).sum(-1) / self.len ** 2, 0, 1)
+        d = np.hypot(*(a + t[:, None] * self.seg - p).T)
+        arc = self.cum[:-1] + t * self.len
+        ok = (arc >= self.s - 1e-9) & (arc <= self.s + 1.0)
+        if ok.any():
+            self.s = float(arc[np.flatnonzero(ok)[np.argmin(d[ok])]])
+        tx, ty = self._point_at(self.s + self.L)
+        alpha = math.atan2(ty - y, tx - x) - th
+        alpha = math.atan2(math.sin(alpha), math.cos(alpha))
+        ld = max(math.hypot(tx - x, ty - y), 1e-9)
+        v = V_MAX * max(0.0, math.cos(alpha)) * min(max(d_goal / 0.4, 0.15), 1.0)
+        omega = 2.0 * math.sin(alpha) / ld * max(v, 0.05 * V_MAX)
+        if math.cos(alpha) <= 0:
+            omega = math.copysign(OMEGA_MAX, alpha)
+        return v, float(np.clip(omega, -OMEGA_MAX, OMEGA_MAX)), False
+
+
+def run_pure_pursuit(poly, start, lookahead, max_steps=6000):
+    body = Unicycle(*start)
+    pp = PurePursuit(poly, lookahead)
+    poses = [body.pose]
+    for _ in range(max_steps):
+        v, w, done = pp.step(*body.pose)
+        if done:
+            return np.array(poses), True
+        body.step(v, w, DT)
+        poses.append(body.pose)
+    return np.array(poses), False
+
+
+def ring_count(r: float, spacing: float) -> int:
+    """Arc spacing closest to `spacing`, fewer points while neighbours are under 0.9 spacing."""
+    x = 2 * math.pi * r / spacing
+    n0 = max(1, math.floor(x))
+    n = min((n0, n0 + 1), key=lambda n: (abs(2 * math.pi * r / n - spacing), n))
+    while n >= 2 and 2 * r * math.sin(math.pi / n) < 0.9 * spacing:
+        n -= 1
+    return n
 
 
 def mask_1080p() -> np.ndarray:

@@ -1,9 +1,13 @@
-//! One error type for the whole core; the bindings map it to Python's `ValueError`.
+//! One error type for the whole core: every fallible function returns [`Result`], and the
+//! bindings (`py/`, one `From<CoreError> for PyErr`) map it to Python's `ValueError` with the
+//! message `"<argument>: <what is wrong>"`. Argument conversion in the bindings refuses bad
+//! input through it too, so the core and the bindings word their refusals alike.
 
 use std::fmt;
 
 /// Everything the core can refuse. Each variant names the argument at fault.
 #[derive(Debug, Clone, PartialEq, Eq)]
+#[non_exhaustive]
 pub enum CoreError {
     /// An argument is malformed (shape, value range, NaN/inf, ...).
     InvalidArgument { arg: &'static str, message: String },

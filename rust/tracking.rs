@@ -1,5 +1,5 @@
-//! Piecewise-linear path tracking for the TPV robot, and the vehicle models that close the loop
-//! in simulation.
+//! Piecewise-linear path tracking for the TPV robot: the control law, and the closed loop that
+//! drives one of the vehicle models of [`crate::vehicles`] with it.
 //!
 //! Control law: PD on the signed cross-track error plus a proportional term on the heading
 //! error, as in the visual-servoing controller the paper uses (L. Robinson, D. De Martini,
@@ -7,9 +7,8 @@
 //! Remote Viewpoint Control", IROS 2023; cross-track/heading formulation as in Thrun et al.,
 //! "Stanley: The Robot that Won the DARPA Grand Challenge", J. Field Robotics 2006):
 //!
-//! `omega = k_heading * e_theta - sat(kp * e_ct + kd * d(e_ct)/dt)`, saturated to `omega_max`,
-//! where `sat` caps the cross-track term at `0.8 * align_angle * k_heading` (far from the path
-//! the robot approaches it at up to that angle instead of settling turned away from it);
+//! `omega = k_heading * e_theta - kp * e_ct - kd * d(e_ct)/dt`, saturated to `omega_max`
+//! (the derivative term is zero on the first step of each segment);
 //! `v = v_max * max(0, 1 - |e_theta| / align_angle) * approach`, so the robot turns in place when
 //! misaligned by more than `align_angle`; `approach` ramps down over `slow_radius` before the
 //! goal (to `min_speed`) and before a corner (to the speed its turn allows).
@@ -23,17 +22,7 @@
 //! robot is on the positive-rotation side of the path direction.
 
 use crate::error::{CoreError, Result};
-use std::f64::consts::PI;
-
-/// Wraps an angle to (-pi, pi].
-pub fn wrap_angle(a: f64) -> f64 {
-    let w = a.rem_euclid(2.0 * PI);
-    if w > PI {
-        w - 2.0 * PI
-    } else {
-        w
-    }
-}
+use crate::vehicles::{wrap_angle, DifferentialDrive, Unicycle, Vehicle};
 
 /// Gains and limits of [`PathTracker`]; the defaults are tuned for floor metres and seconds.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -324,124 +313,6 @@ impl PathTracker {
     }
 }
 
-/// A unicycle: pose `(x, y, theta)` driven by forward speed and turn rate.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Unicycle {
-    /// Position x.
-    pub x: f64,
-    /// Position y.
-    pub y: f64,
-    /// Heading, atan2(dy, dx) in the same frame, kept in (-pi, pi].
-    pub theta: f64,
-}
-
-impl Unicycle {
-    /// A unicycle at a finite pose.
-    pub fn new(x: f64, y: f64, theta: f64) -> Result<Self> {
-        for (name, v) in [("x", x), ("y", y), ("theta", theta)] {
-            if !v.is_finite() {
-                return Err(CoreError::invalid(name, format!("must be finite, got {v}")));
-            }
-        }
-        Ok(Unicycle {
-            x,
-            y,
-            theta: wrap_angle(theta),
-        })
-    }
-
-    /// Advances by `dt` with constant `(v, omega)`, integrated exactly (an arc of a circle).
-    pub fn step(&mut self, v: f64, omega: f64, dt: f64) -> Result<()> {
-        for (name, val) in [("v", v), ("omega", omega)] {
-            if !val.is_finite() {
-                return Err(CoreError::invalid(
-                    name,
-                    format!("must be finite, got {val}"),
-                ));
-            }
-        }
-        if !(dt.is_finite() && dt > 0.0) {
-            return Err(CoreError::invalid("dt", format!("must be > 0, got {dt}")));
-        }
-        let th = self.theta;
-        let dth = omega * dt;
-        if dth.abs() < 1e-9 {
-            // Straight-line limit (second-order in dth).
-            let mid = th + 0.5 * dth;
-            self.x += v * dt * mid.cos();
-            self.y += v * dt * mid.sin();
-        } else {
-            let r = v / omega;
-            self.x += r * ((th + dth).sin() - th.sin());
-            self.y -= r * ((th + dth).cos() - th.cos());
-        }
-        self.theta = wrap_angle(th + dth);
-        Ok(())
-    }
-}
-
-/// A differential-drive robot: a unicycle whose wheel speeds are limited; commands beyond the
-/// limit are scaled down together, which keeps the commanded curvature.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct DifferentialDrive {
-    /// The pose.
-    pub body: Unicycle,
-    /// Distance between the wheels.
-    pub wheel_base: f64,
-    /// Largest wheel rim speed.
-    pub max_wheel_speed: f64,
-}
-
-impl DifferentialDrive {
-    /// A robot at a finite pose with positive wheel base and wheel speed limit.
-    pub fn new(x: f64, y: f64, theta: f64, wheel_base: f64, max_wheel_speed: f64) -> Result<Self> {
-        if !(wheel_base.is_finite() && wheel_base > 0.0) {
-            return Err(CoreError::invalid(
-                "wheel_base",
-                format!("must be > 0, got {wheel_base}"),
-            ));
-        }
-        if !(max_wheel_speed.is_finite() && max_wheel_speed > 0.0) {
-            return Err(CoreError::invalid(
-                "max_wheel_speed",
-                format!("must be > 0, got {max_wheel_speed}"),
-            ));
-        }
-        Ok(DifferentialDrive {
-            body: Unicycle::new(x, y, theta)?,
-            wheel_base,
-            max_wheel_speed,
-        })
-    }
-
-    /// The (v, omega) actually executed for a command, after the wheel limits.
-    pub fn limit(&self, v: f64, omega: f64) -> Result<(f64, f64)> {
-        for (name, val) in [("v", v), ("omega", omega)] {
-            if !val.is_finite() {
-                return Err(CoreError::invalid(
-                    name,
-                    format!("must be finite, got {val}"),
-                ));
-            }
-        }
-        let left = v - 0.5 * omega * self.wheel_base;
-        let right = v + 0.5 * omega * self.wheel_base;
-        let peak = left.abs().max(right.abs());
-        let s = if peak > self.max_wheel_speed {
-            self.max_wheel_speed / peak
-        } else {
-            1.0
-        };
-        Ok((v * s, omega * s))
-    }
-
-    /// Advances by `dt` with the wheel-limited command.
-    pub fn step(&mut self, v: f64, omega: f64, dt: f64) -> Result<()> {
-        let (v, omega) = self.limit(v, omega)?;
-        self.body.step(v, omega, dt)
-    }
-}
-
 /// The outcome of [`simulate`].
 #[derive(Clone, Debug, PartialEq)]
 pub struct Run {
@@ -464,10 +335,30 @@ pub fn simulate(
     max_steps: usize,
     wheels: Option<(f64, f64)>,
 ) -> Result<Run> {
-    let mut body = match wheels {
-        Some((b, s)) => Robot::Diff(DifferentialDrive::new(start[0], start[1], start[2], b, s)?),
-        None => Robot::Uni(Unicycle::new(start[0], start[1], start[2])?),
-    };
+    let [x, y, theta] = start;
+    match wheels {
+        Some((b, s)) => {
+            let mut body = DifferentialDrive::new(x, y, theta, b, s)?;
+            drive(tracker, &mut body, start, dt, max_steps)
+        }
+        None => drive(
+            tracker,
+            &mut Unicycle::new(x, y, theta)?,
+            start,
+            dt,
+            max_steps,
+        ),
+    }
+}
+
+/// The loop of [`simulate`] for any [`Vehicle`]; `start` is reported as given (unwrapped).
+fn drive<V: Vehicle>(
+    tracker: &mut PathTracker,
+    body: &mut V,
+    start: [f64; 3],
+    dt: f64,
+    max_steps: usize,
+) -> Result<Run> {
     if !(dt.is_finite() && dt > 0.0) {
         return Err(CoreError::invalid("dt", format!("must be > 0, got {dt}")));
     }
@@ -478,62 +369,23 @@ pub fn simulate(
         waypoints_reached: 0,
     };
     for _ in 0..max_steps {
-        let p = body.pose();
-        let (v, w) = tracker.step(p.x, p.y, p.theta, dt)?;
+        let [x, y, theta] = body.pose();
+        let (v, w) = tracker.step(x, y, theta, dt)?;
         if tracker.done() {
             break;
         }
         run.cross_track.push(tracker.cross_track_error());
         body.step(v, w, dt)?;
-        let q = body.pose();
-        run.poses.push([q.x, q.y, q.theta]);
+        run.poses.push(body.pose());
     }
     run.done = tracker.done();
     run.waypoints_reached = tracker.waypoints_reached();
     Ok(run)
 }
 
-enum Robot {
-    Uni(Unicycle),
-    Diff(DifferentialDrive),
-}
-
-impl Robot {
-    fn pose(&self) -> Unicycle {
-        match self {
-            Robot::Uni(u) => *u,
-            Robot::Diff(d) => d.body,
-        }
-    }
-    fn step(&mut self, v: f64, w: f64, dt: f64) -> Result<()> {
-        match self {
-            Robot::Uni(u) => u.step(v, w, dt),
-            Robot::Diff(d) => d.step(v, w, dt),
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn wrap_is_half_open() {
-        assert_eq!(wrap_angle(PI), PI);
-        assert_eq!(wrap_angle(-PI), PI);
-        assert!((wrap_angle(3.0 * PI / 2.0) + PI / 2.0).abs() < 1e-12);
-        assert!((wrap_angle(-7.0) - (-7.0 + 2.0 * PI)).abs() < 1e-12);
-    }
-
-    #[test]
-    fn unicycle_arc_is_exact() {
-        // A full circle of radius 1 returns to the start.
-        let mut u = Unicycle::new(0.0, 0.0, 0.0).unwrap();
-        for _ in 0..100 {
-            u.step(1.0, 1.0, 2.0 * PI / 100.0).unwrap();
-        }
-        assert!(u.x.abs() < 1e-9 && u.y.abs() < 1e-9, "{u:?}");
-    }
 
     #[test]
     fn cross_track_sign_and_heading() {
