@@ -139,15 +139,30 @@ def test_missing_transformers_gives_install_hint():
         import sys
         sys.modules["transformers"] = None  # as if not installed
         from select2plan.embedders import get_embedder
+        from select2plan.errors import MissingDependencyError
         try:
             get_embedder("swin:/nonexistent")
-        except ImportError as e:
+        except MissingDependencyError as e:
+            assert isinstance(e, ImportError) and e.extra == "swin", (type(e), e.extra)
             print(e)
         else:
-            raise SystemExit("no ImportError")
+            raise SystemExit("no MissingDependencyError")
     """)
     assert r.returncode == 0, r.stderr
     assert 'pip install "select2plan[swin]"' in r.stdout and "transformers" in r.stdout
+    assert "--embedder classical" in r.stdout  # the offline alternative
+
+
+def test_embedder_errors_are_input_errors():
+    from select2plan.embedders import ClassicalEmbedder
+    from select2plan.errors import InputError
+
+    for call, match in [(lambda: get_embedder("nope"), "^spec: unknown embedder"),
+                        (lambda: get_embedder("classical:x"), "takes no ':' argument"),
+                        (lambda: ClassicalEmbedder(grid=0), "^grid:"),
+                        (lambda: check_images([np.zeros((4, 4), np.float32)]), "dtype uint8")]:
+        with pytest.raises(InputError, match=match):
+            call()
 
 
 # --------------------------------------------------------------------------------------------

@@ -379,11 +379,11 @@ def test_cli_build_info_query(dataset, tmp_path):
                 "--out", str(out))
     assert r.returncode == 0, r.stderr
     assert "offline fallback" in r.stderr
-    assert json.loads(r.stdout.splitlines()[-1])["added"] == 12
+    assert json.loads(r.stdout)["added"] == 12
     r = run_cli("memory", "build", "--from-dataset", str(dataset), "--embedder", "classical",
                 "--out", str(out))
-    assert json.loads(r.stdout.splitlines()[-1]) == {"added": 0, "skipped": 12, "records": 12,
-                                                     "memory": str(out)}
+    assert json.loads(r.stdout) == {"added": 0, "skipped": 12, "records": 12,
+                                    "memory": str(out)}
     info = json.loads(run_cli("memory", "info", str(out)).stdout)
     assert info["records"] == 12 and info["dim"] > 0 and "offline-fallback" in info["embedder"]
     frame = next((dataset / "frames").iterdir())
@@ -395,11 +395,11 @@ def test_cli_build_info_query(dataset, tmp_path):
     assert len(picks) == 4 and all(p["room"] != "synth0-room00" for p in picks)
     img = cv2.imread(str(sheet))
     assert img is not None and img.shape[1] >= 4 * 200
-    # errors exit 2 with a message naming the problem
+    # bad input exits 3 (a usage error 2) with a message naming the problem
     r = run_cli("memory", "info", str(tmp_path))
-    assert r.returncode == 2 and "is not an experiential memory" in r.stderr
+    assert r.returncode == 3 and "is not an experiential memory" in r.stderr
     r = run_cli("memory", "query", str(out), str(tmp_path / "none.png"))
-    assert r.returncode == 2 and "none.png" in r.stderr
+    assert r.returncode == 3 and "none.png" in r.stderr
     r = run_cli("memory", "build", "--out", str(out), "--embedder", "classical")
     assert r.returncode == 2 and "exactly one of" in r.stderr
 
@@ -697,3 +697,58 @@ def test_build_counts_a_repeated_uid_as_skipped(tmp_path):
     with ExperientialMemory.create(tmp_path / "m", INFO) as m:
         rep = importers.build_memory(m, [rec(1), rec(2), rec(1)], FixedEmbedder(), batch_size=8)
         assert (rep.added, rep.skipped, len(m)) == (2, 1, 2)
+
+
+# ---- the error hierarchy and the Retriever seam (folder side) --------------------------------
+
+
+def test_memory_errors_are_input_errors(mem, tmp_path):
+    from select2plan.errors import InputError, Select2PlanError
+    from select2plan.memory import MemorySpecError, RecordImportError
+
+    for cls in (MemoryStoreError, MemorySchemaError, EmbedderMismatchError, RecordError,
+                RecordImportError, MemorySpecError):
+        assert issubclass(cls, InputError) and issubclass(cls, ValueError)
+        assert issubclass(cls, Select2PlanError)
+    assert importers.ImportError_ is RecordImportError  # the old name still catches
+    with pytest.raises(RecordImportError, match="nothere.mp4"):
+        list(importers.video_frames(tmp_path / "nothere.mp4"))
+    with pytest.raises(InputError, match="^scenario: must be one of"):
+        scenario_filter("B")
+    with pytest.raises(InputError, match="^filter: sources"):
+        Filter(sources=5.0)
+    with pytest.raises(InputError, match="^k:"):
+        Sampler(mem, FixedEmbedder(), k=2.5)
+    with pytest.raises(InputError, match="^ring_spacing"):
+        importers.labels_along_track(None, np.zeros((2, 2)), ring_spacing=0.0)
+
+
+def test_sampler_is_a_retriever(mem, tmp_path):
+    from select2plan.memory import Retriever, contact_sheet, open_retriever
+
+    s = Sampler(mem, FixedEmbedder(), k=3)
+    assert isinstance(s, Retriever) and len(s) == 24
+    assert (s.k, s.lambda_, s.embedder.id) == (3, 0.5, "test-emb")
+    assert s.describe() == str(mem.path) and s.content_hash() == mem.content_hash()
+    picks = s.sample(query_vector=np.arange(1, 9, dtype=np.float32))
+    r = picks[0].record
+    np.testing.assert_array_equal(s.image(r.image), mem.image(r.image))
+    # a contact sheet takes the retriever (anything with image(ref)) or the memory
+    frame = np.zeros((30, 40, 3), np.uint8)
+    np.testing.assert_array_equal(contact_sheet(frame, s, picks), contact_sheet(frame, mem, picks))
+    mem.close()
+    with ExperientialMemory.open(tmp_path / "m") as m:
+        spec_less = Sampler(m, FixedEmbedder())
+        spec_less.close()  # closes the memory
+        with pytest.raises(sqlite3.ProgrammingError):
+            m.get(0)
+    # a memory that records its embedder spec opens from its folder alone
+    emb = get_embedder("classical")
+    with ExperientialMemory.create(tmp_path / "c", emb, spec="classical") as m:
+        importers.build_memory(m, [rec(i, uid=f"c{i}") for i in range(5)], emb)
+    with open_retriever(tmp_path / "c", k=2, lambda_=0.3) as r:
+        assert isinstance(r, Sampler) and (r.k, r.lambda_, len(r)) == (2, 0.3, 5)
+        assert r.embedder.id == emb.id
+        assert [p.row for p in r.sample(np.full((12, 16, 3), 3, np.uint8))] == \
+            [p.row for p in Sampler(r.memory, emb, k=2, lambda_=0.3).sample(
+                np.full((12, 16, 3), 3, np.uint8))]

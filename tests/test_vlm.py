@@ -754,11 +754,39 @@ def test_make_client_and_config_errors(monkeypatch):
     ("gemini", "google.genai", 'pip install "select2plan[gemini]"'),
 ])
 def test_make_client_install_hint(monkeypatch, kind, module, hint):
+    from select2plan.errors import MissingDependencyError
+
     mod = {"openai": "select2plan.vlm.openai_compat", "gemini": "select2plan.vlm.gemini"}[kind]
     monkeypatch.delitem(sys.modules, mod, raising=False)
     monkeypatch.setitem(sys.modules, module, None)  # import of it now fails
-    with pytest.raises(ImportError, match=hint.replace("[", r"\[").replace("]", r"\]")):
+    with pytest.raises(ImportError, match=hint.replace("[", r"\[").replace("]", r"\]")) as e:
         make_client(kind, "m", base_url="http://127.0.0.1:9/v1")
+    assert isinstance(e.value, MissingDependencyError)
+    assert e.value.extra == kind and e.value.module == module
+    assert "--vlm geometric" in str(e.value)  # the no-VLM fallback
+    with pytest.raises(MissingDependencyError):  # the class itself, imported lazily
+        import select2plan.vlm as v
+
+        monkeypatch.delitem(v.__dict__, {"openai": "OpenAICompatClient",
+                                         "gemini": "GeminiClient"}[kind], raising=False)
+        getattr(v, {"openai": "OpenAICompatClient", "gemini": "GeminiClient"}[kind])
+
+
+def test_vlm_errors_are_service_errors():
+    from select2plan.errors import InputError, Select2PlanError, ServiceError
+    from select2plan.vlm import TransientError, VLMError
+
+    for cls in (VLMError, VLMHTTPError, VLMRateLimited, VLMTimeout, VLMBadAnswer, VLMCacheMiss,
+                VLMConnectionError, TransientError):
+        assert issubclass(cls, VLMError) and issubclass(cls, ServiceError)
+        assert issubclass(cls, Select2PlanError) and not issubclass(cls, ValueError)
+    assert issubclass(VLMRateLimited, VLMHTTPError)
+    with pytest.raises(InputError, match="^kind:"):
+        make_client("claude", "m")
+    with pytest.raises(InputError, match="^mode:"):
+        ResponseCache("/tmp/x", mode="write")
+    with pytest.raises(InputError, match="^model:"):
+        make_client("openai", " ", base_url="http://127.0.0.1:9/v1")
 
 
 def test_import_vlm_stays_light():

@@ -11,11 +11,12 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-import cv2
 import numpy as np
 import numpy.typing as npt
 
-from select2plan.embedders.base import check_images
+from select2plan._deps import cv2_module
+from select2plan.embedders._common import check_images
+from select2plan.errors import InputError
 
 F32 = npt.NDArray[np.float32]
 
@@ -72,16 +73,16 @@ class ClassicalEmbedder:
                  sat_bins: int = 4, val_bins: int = 4, orient_bins: int = 9,
                  bias: float = 0.05) -> None:
         if not isinstance(grid, int) or grid < 1:
-            raise ValueError(f"grid: expected an integer >= 1, got {grid!r}")
+            raise InputError(f"grid: expected an integer >= 1, got {grid!r}")
         w, h = (int(s) for s in size)
         if w < 2 * grid or h < 2 * grid:
-            raise ValueError(f"size: must be at least 2 * grid pixels each way, got {size}")
+            raise InputError(f"size: must be at least 2 * grid pixels each way, got {size}")
         for name, n in (("hue_bins", hue_bins), ("sat_bins", sat_bins), ("val_bins", val_bins),
                         ("orient_bins", orient_bins)):
             if int(n) < 2:
-                raise ValueError(f"{name}: expected at least 2 bins, got {n}")
+                raise InputError(f"{name}: expected at least 2 bins, got {n}")
         if not bias > 0:
-            raise ValueError(f"bias: must be positive (keeps the vector non-zero), got {bias}")
+            raise InputError(f"bias: must be positive (keeps the vector non-zero), got {bias}")
         self.grid = grid
         self.size = (w, h)
         self.bins = (int(hue_bins), int(sat_bins), int(val_bins), int(orient_bins))
@@ -132,6 +133,7 @@ class ClassicalEmbedder:
         return np.concatenate([fine.sum(axis=0, keepdims=True), fine])
 
     def _embed_one(self, img: np.ndarray) -> F32:
+        cv2 = cv2_module()
         w, h = self.size
         hb, sb, vb, ob = self.bins
         small = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)

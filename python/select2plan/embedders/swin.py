@@ -22,7 +22,9 @@ from typing import Any
 
 import numpy as np
 
-from select2plan.embedders.base import SWIN_DEFAULT_MODEL, check_images, import_optional
+from select2plan._deps import require
+from select2plan.embedders._common import SWIN_DEFAULT_MODEL, check_images
+from select2plan.errors import InputError
 
 POOLING = "mean_last_hidden_state"
 
@@ -55,7 +57,7 @@ def _local_dir(model: str | Path) -> Path | None:
     looks_local = isinstance(model, Path) or text.startswith((".", "~", "/")) or "\\" in text
     if path.exists():
         if not path.is_dir():
-            raise ValueError(f"model: {text!r} is a file; pass the directory that holds "
+            raise InputError(f"model: {text!r} is a file; pass the directory that holds "
                              f"config.json, the weights and preprocessor_config.json")
         return path.resolve()
     if looks_local:
@@ -161,12 +163,12 @@ class SwinEmbedder:
     def __init__(self, model: str | Path = SWIN_DEFAULT_MODEL, *, device: str | None = None,
                  batch_size: int = 16, progress: ProgressArg = None,
                  local_files_only: bool | None = None, revision: str | None = None) -> None:
-        torch = import_optional("torch", "swin")
-        transformers = import_optional("transformers", "swin")
+        torch = require("torch", "the Swin embedder")
+        transformers = require("transformers", "the Swin embedder")
         if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
-            raise ValueError(f"batch_size: expected an integer >= 1, got {batch_size!r}")
+            raise InputError(f"batch_size: expected an integer >= 1, got {batch_size!r}")
         if not isinstance(model, str | Path) or not str(model).strip():
-            raise ValueError(f"model: expected a directory or a hub id, got {model!r}")
+            raise InputError(f"model: expected a directory or a hub id, got {model!r}")
         local = _local_dir(model)
         offline = _env_offline() if local_files_only is None else bool(local_files_only)
         source = str(local) if local is not None else str(model).strip()
@@ -205,7 +207,7 @@ class SwinEmbedder:
         config = net.config
         dim = getattr(net, "num_features", None) or getattr(config, "hidden_size", None)
         if dim is None:  # pragma: no cover - every Swin config has hidden_size
-            raise ValueError(f"model: {source!r}: cannot tell the embedding size from its config")
+            raise InputError(f"model: {source!r}: cannot tell the embedding size from its config")
         self.dim = int(dim)
 
         if local is not None:

@@ -1,11 +1,13 @@
-"""Experiential memory: the on-disk store of past experiences, filters, the sampler.
+"""Experiential memory: the on-disk store of past experiences, filters, the retrievers.
 
 ``ExperientialMemory`` (``store.py``) is the embedded store; ``Filter`` / ``scenario_filter``
 (``filters.py``) compile metadata constraints and the paper's scenarios A/D/H/O to candidate
-masks; ``Sampler`` (``sampler.py``) embeds a live frame and picks k examples with exact MMR;
-``importers.py`` turns TPV datasets, recorded episodes, videos and human traversals into
-records; ``qdrant.py`` is the same interface over a Qdrant server for memories beyond one
-machine. Names load lazily.
+masks; ``Retriever`` (``retriever.py``) is the seam planners use: k examples for a live frame,
+their images, the memory's identity; ``Sampler`` (``sampler.py``) implements it over the store
+with exact MMR, ``QdrantRetriever`` (``qdrant.py``) over a Qdrant collection (for memories
+beyond one machine), and ``open_retriever`` opens either from a memory folder or
+``qdrant:<url or path>/<collection>``; ``importers.py`` turns TPV datasets, recorded episodes,
+videos and human traversals into records. Names load lazily.
 """
 
 from __future__ import annotations
@@ -24,18 +26,26 @@ _LAZY = {
     "MemoryStoreError": "store",
     "Record": "store",
     "RecordError": "store",
+    "RecordImportError": "importers",
     "StoredRecord": "store",
     "SCENARIOS": "filters",
     "Filter": "filters",
     "QueryContext": "filters",
     "scenario_filter": "filters",
-    "Retrieved": "sampler",
+    "ImageSource": "sampler",
+    "MemorySpec": "retriever",
+    "MemorySpecError": "retriever",
+    "Retrieved": "retriever",
+    "Retriever": "retriever",
+    "open_retriever": "retriever",
+    "parse_memory_spec": "retriever",
     "Sampler": "sampler",
     "contact_sheet": "sampler",
     "Compass": "episodic",
     "EpisodicMemory": "episodic",
     "wrap_degrees": "episodic",
     "QdrantMemory": "qdrant",
+    "QdrantRetriever": "qdrant",
     "export_to_qdrant": "qdrant",
 }
 

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from select2plan.annotate.fpv import Action, CommandSet, turn_of
+from select2plan.envs.fpv.commands import Action, CommandSet, turn_of
 
 
 def wrap_degrees(angle: float) -> float:
@@ -115,8 +115,9 @@ class Compass:
         """A circular compass inset (BGR, ``size`` x ``size``): the agent's heading is up, the
         field of view ``fov`` degrees is shaded, each object is a dot with its name at its
         bearing."""
-        import cv2
+        from select2plan._deps import cv2_module
 
+        cv2 = cv2_module()
         size = int(size)
         if size < 32:
             raise ValueError(f"size: expected at least 32 pixels, got {size}")

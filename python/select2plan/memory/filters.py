@@ -15,6 +15,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 import numpy.typing as npt
 
+from select2plan.errors import InputError
+
 if TYPE_CHECKING:
     from select2plan.memory.store import ExperientialMemory
 
@@ -48,7 +50,7 @@ class Filter:
             try:
                 object.__setattr__(self, name, tuple(v))
             except TypeError:
-                raise ValueError(f"filter: {name} must be a sequence of values, got {v!r}"
+                raise InputError(f"filter: {name} must be a sequence of values, got {v!r}"
                                  ) from None
 
     def mask(self, memory: ExperientialMemory) -> npt.NDArray[np.bool_]:
@@ -97,8 +99,8 @@ class QueryContext:
 
 def scenario_filter(scenario: str, query: QueryContext | None = None, *,
                     base: Filter | None = None) -> Filter:
-    """The paper's scenario as a :class:`Filter` (ValueError for an unknown name, or for D
-    without the query's room)."""
+    """The paper's scenario as a :class:`Filter` (:class:`InputError`, a ``ValueError``, for an
+    unknown name, or for D without the query's room)."""
     q = query or QueryContext()
     f = base or Filter()
     if q.setting is not None and f.setting is None:
@@ -113,13 +115,13 @@ def scenario_filter(scenario: str, query: QueryContext | None = None, *,
         return replace(f, exclude_episodes=(*f.exclude_episodes, q.episode)) if q.episode else f
     if scenario == "D":
         if not q.room:
-            raise ValueError("scenario: D excludes the query's room, so the query needs a room")
+            raise InputError("scenario: D excludes the query's room, so the query needs a room")
         return replace(f, exclude_rooms=(*f.exclude_rooms, q.room))
     if scenario == "H":
         return replace(f, sources=_only(f.sources, "human"))
     if scenario == "O":
         return replace(f, sources=_only(f.sources, "online"))
-    raise ValueError(f"scenario: must be one of {', '.join(SCENARIOS)}, got {scenario!r}")
+    raise InputError(f"scenario: must be one of {', '.join(SCENARIOS)}, got {scenario!r}")
 
 
 def _only(sources: tuple[str, ...] | None, source: str) -> tuple[str, ...]:

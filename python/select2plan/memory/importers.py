@@ -22,7 +22,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import sys
 import warnings
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
@@ -32,22 +31,28 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from select2plan._deps import cv2_module
+from select2plan.errors import InputError
 from select2plan.memory.store import ExperientialMemory, Record, RecordError, StoredRecord
 
 GT_EXPLANATION = ("Ground truth of the dataset: the shortest path to the goal over the "
                   "keypoints that keeps clear of every obstacle.")
 
 
-class ImportError_(ValueError):
-    """An input that cannot be imported (names the file)."""
+class RecordImportError(InputError):
+    """An input that cannot be imported into a memory (the message names the file)."""
+
+
+#: The old name of :class:`RecordImportError` (kept so old ``except`` clauses still work).
+ImportError_ = RecordImportError
 
 
 def _read_image(path: Path) -> npt.NDArray[np.uint8]:
-    import cv2
+    cv2 = cv2_module()
 
     img = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if img is None:
-        raise ImportError_(f"{path}: cannot read the image (missing, or not an image)")
+        raise RecordImportError(f"{path}: cannot read the image (missing, or not an image)")
     return img
 
 
@@ -63,7 +68,7 @@ def _int_list(value: Any, what: str) -> list[int] | None:
         return None
     if not isinstance(value, list) or not all(
             isinstance(v, int) and not isinstance(v, bool) for v in value):
-        raise ImportError_(f"{what}: expected a list of integer labels, got {value!r}")
+        raise RecordImportError(f"{what}: expected a list of integer labels, got {value!r}")
     return list(value)
 
 
@@ -73,7 +78,7 @@ def _int_list(value: Any, what: str) -> list[int] | None:
 def records_from_tpv_dataset(path: str | Path, *, crop: bool = False) -> Iterator[Record]:
     """Each frame with ground truth becomes a record whose answer is the ground truth."""
     from select2plan.annotate import annotate_tpv
-    from select2plan.envs.tpv_dataset import load_tpv_dataset
+    from select2plan.datasets.tpv import load_tpv_dataset
 
     ds = load_tpv_dataset(path)
     name = Path(path).resolve().name
@@ -102,21 +107,21 @@ def records_from_episodes(path: str | Path) -> Iterator[Record]:
     """Every step of every ``<episode>/episode.json`` under ``path`` (see the module docs)."""
     root = Path(path)
     if not root.is_dir():
-        raise ImportError_(f"{root}: is not a folder of episodes")
+        raise RecordImportError(f"{root}: is not a folder of episodes")
     files = sorted(root.glob("*/episode.json"))
     if not files:
-        raise ImportError_(f"{root}: holds no <episode>/episode.json")
+        raise RecordImportError(f"{root}: holds no <episode>/episode.json")
     for f in files:
         try:
             ep = json.loads(f.read_text())
         except (OSError, ValueError) as e:  # ValueError: JSONDecodeError, UnicodeDecodeError
-            raise ImportError_(f"{f}: is not valid JSON ({e})") from None
+            raise RecordImportError(f"{f}: is not valid JSON ({e})") from None
         if not isinstance(ep, dict) or not isinstance(ep.get("steps"), list):
-            raise ImportError_(f"{f}: needs an object with a 'steps' list")
+            raise RecordImportError(f"{f}: needs an object with a 'steps' list")
         setting = ep.get("setting", "tpv")
         for i, st in enumerate(ep["steps"]):
             if not isinstance(st, dict) or "frame" not in st:
-                raise ImportError_(f"{f}: step {i} needs a 'frame'")
+                raise RecordImportError(f"{f}: step {i} needs a 'frame'")
             frame = f.parent / str(st["frame"])
             annotated = f.parent / str(st["annotated"]) if st.get("annotated") else None
             labels = _int_list(st.get("labels"), f"{f}: step {i}: labels")
@@ -142,17 +147,17 @@ def video_frames(path: str | Path, *, every: float = 1.0, also: Iterable[int] = 
     """(frame index, time s, BGR frame) every ``every`` seconds of a video (OpenCV), plus the
     frames whose indices are in ``also`` (e.g. the labelled ones)."""
     extra = {int(i) for i in also}
-    import cv2
+    cv2 = cv2_module()
 
     p = Path(path)
     if not p.is_file():
-        raise ImportError_(f"{p}: no such video file")
+        raise RecordImportError(f"{p}: no such video file")
     if not (math.isfinite(every) and every > 0):
-        raise ValueError(f"every: must be > 0 seconds, got {every}")
+        raise InputError(f"every: must be > 0 seconds, got {every}")
     cap = cv2.VideoCapture(str(p))
     try:
         if not cap.isOpened():
-            raise ImportError_(f"{p}: OpenCV cannot open this video")
+            raise RecordImportError(f"{p}: OpenCV cannot open this video")
         fps = cap.get(cv2.CAP_PROP_FPS) or 0.0
         if not (math.isfinite(fps) and fps > 0):
             fps = 25.0
@@ -167,7 +172,7 @@ def video_frames(path: str | Path, *, every: float = 1.0, also: Iterable[int] = 
                 yield index, index / fps, frame
             index += 1
         if decoded == 0:
-            raise ImportError_(f"{p}: no frame could be decoded")
+            raise RecordImportError(f"{p}: no frame could be decoded")
     finally:
         cap.release()
 
@@ -180,14 +185,14 @@ def _labels_file(path: str | Path | None) -> dict[int, dict[str, Any]]:
         d = json.loads(p.read_text())
         table = {int(k): v for k, v in d["frames"].items()}
     except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError, AttributeError) as e:
-        raise ImportError_(f"{p}: expected {{\"frames\": {{\"<index>\": {{...}}}}}} ({e})"
-                           ) from None
+        raise RecordImportError(f"{p}: expected {{\"frames\": {{\"<index>\": {{...}}}}}} ({e})"
+                                ) from None
     for index, v in table.items():
         if not isinstance(v, dict):
-            raise ImportError_(f"{p}: frame {index}: expected an object such as "
-                               f"{{\"labels\": [3, 7]}}, got {v!r}")
+            raise RecordImportError(f"{p}: frame {index}: expected an object such as "
+                                    f"{{\"labels\": [3, 7]}}, got {v!r}")
         if index < 0:
-            raise ImportError_(f"{p}: frame {index}: frame indices start at 0")
+            raise RecordImportError(f"{p}: frame {index}: frame indices start at 0")
         _int_list(v.get("labels"), f"{p}: frame {index}: labels")
         _int_list(v.get("dangerous", []), f"{p}: frame {index}: dangerous")
     return table
@@ -231,10 +236,10 @@ def read_track(path: str | Path) -> npt.NDArray[np.float64]:
         with open(p, newline="") as f:
             rows = [(float(r["t"]), float(r["x"]), float(r["y"])) for r in csv.DictReader(f)]
     except (OSError, KeyError, TypeError, ValueError, csv.Error) as e:
-        raise ImportError_(f"{p}: expected a CSV with columns t,x,y ({e})") from None
+        raise RecordImportError(f"{p}: expected a CSV with columns t,x,y ({e})") from None
     a = np.asarray(rows, dtype=np.float64).reshape(-1, 3)
     if len(a) < 2 or not np.isfinite(a).all():
-        raise ImportError_(f"{p}: needs at least two finite rows")
+        raise RecordImportError(f"{p}: needs at least two finite rows")
     return a[np.argsort(a[:, 0], kind="stable")]
 
 
@@ -246,7 +251,7 @@ def labels_along_track(keypoints: Any, track_xy: npt.NDArray[np.float64], *,
     default one ring spacing); consecutive repeats dropped; at most ``horizon`` labels."""
     if not (math.isfinite(ring_spacing) and ring_spacing > 0):
         # j * ring_spacing would never pass the track's end: the loop would not stop
-        raise ValueError(f"ring_spacing: must be a finite number > 0, got {ring_spacing}")
+        raise InputError(f"ring_spacing: must be a finite number > 0, got {ring_spacing}")
     if len(keypoints) == 0 or len(track_xy) < 2:
         return []
     snap = ring_spacing if snap is None else snap
@@ -276,8 +281,8 @@ def records_from_human_traversal(video: str | Path, track: str | Path,
                                  goal: Any = None) -> Iterator[Record]:
     """A person walking through the room: at each sampled frame, keypoints around the person's
     floor point, and the labels their next ``lookahead`` seconds pass (source "human")."""
-    from select2plan._geometry import concentric_keypoints
     from select2plan.annotate import annotate_tpv
+    from select2plan.keypoints import concentric_keypoints
     from select2plan.perception import floor_mask_from_file
 
     tr = read_track(track)
@@ -295,8 +300,8 @@ def records_from_human_traversal(video: str | Path, track: str | Path,
             kp = concentric_keypoints(mask, (x, y), ring_spacing=ring_spacing,
                                       clearance=clearance)
         except ValueError as e:
-            raise ImportError_(f"{track}: at t = {t:.2f} s the person is at ({x:.1f}, "
-                               f"{y:.1f}): {e}") from None
+            raise RecordImportError(f"{track}: at t = {t:.2f} s the person is at ({x:.1f}, "
+                                    f"{y:.1f}): {e}") from None
         labels = labels_along_track(kp, path, ring_spacing=ring_spacing, horizon=horizon)
         if not labels:
             continue
@@ -326,7 +331,7 @@ def _as_array(img: Any, uid: str) -> npt.NDArray[np.uint8]:
     if isinstance(img, (str, Path)):
         try:
             return _read_image(Path(img))
-        except ImportError_ as e:
+        except RecordImportError as e:
             raise RecordError(f"record {uid!r}: {e}") from None
     return np.asarray(img)
 
@@ -374,21 +379,11 @@ def build_memory(memory: ExperientialMemory, records: Iterable[Record], embedder
 
 
 def stderr_progress(label: str) -> Callable[[int, int | None], None]:
-    """A one-line progress bar on stderr (a count when the total is unknown); the line ends
-    when done reaches total."""
+    """A tqdm progress bar on stderr (a count when the total is unknown), quiet when stderr is
+    not a terminal; it closes when done reaches total."""
+    from select2plan._progress import tqdm_progress
 
-    def show(done: int, total: int | None) -> None:
-        if total:
-            width = 30
-            fill = min(width, width * done // total)
-            sys.stderr.write(f"\r{label} [{'#' * fill}{'.' * (width - fill)}] {done}/{total}")
-        else:
-            sys.stderr.write(f"\r{label} {done}")
-        if total is not None and done >= total:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
-
-    return show
+    return tqdm_progress(label)
 
 
 def retrieved_json(rec: StoredRecord, score: float) -> dict[str, Any]:

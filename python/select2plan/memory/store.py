@@ -35,6 +35,9 @@ from typing import Any, Literal
 import numpy as np
 import numpy.typing as npt
 
+from select2plan._deps import cv2_module
+from select2plan.errors import InputError
+
 SCHEMA_VERSION = 1
 SETTINGS = ("tpv", "fpv")
 SOURCES = ("robot", "human", "online")
@@ -45,8 +48,9 @@ _DB, _EMB, _COLS, _IMAGES, _LOCK = ("memory.sqlite", "embeddings.f32", "columns.
 _MIGRATIONS: dict[int, Any] = {}
 
 
-class MemoryStoreError(ValueError):
-    """A problem with an experiential memory (bad path, bad record, bad schema)."""
+class MemoryStoreError(InputError):
+    """A problem with an experiential memory (bad path, bad record, bad schema); an
+    :class:`~select2plan.errors.InputError`, so still a ``ValueError``."""
 
 
 class MemorySchemaError(MemoryStoreError):
@@ -138,13 +142,23 @@ class StoredRecord:
         return d
 
 
+@dataclass(frozen=True)
+class Retrieved:
+    """One retrieved experience: the record, its row and its MMR score at selection (what every
+    :class:`~select2plan.memory.retriever.Retriever` returns, whichever backend holds it)."""
+
+    record: StoredRecord
+    row: int
+    score: float
+
+
 def _canonical(obj: Any) -> str:
     return json.dumps(obj, sort_keys=True, separators=(",", ":"))
 
 
 def _encode_image(img: ImageLike, what: str) -> tuple[bytes, str]:
     """(bytes, extension) of an image; arrays become PNG; files and bytes must decode."""
-    import cv2
+    cv2 = cv2_module()
 
     if isinstance(img, (str, Path)):
         p = Path(img)
@@ -530,7 +544,7 @@ class ExperientialMemory:
 
     def image(self, ref: str) -> npt.NDArray[np.uint8]:
         """Decode a stored image (BGR uint8)."""
-        import cv2
+        cv2 = cv2_module()
 
         p = self.image_path(ref)
         img = cv2.imread(str(p), cv2.IMREAD_COLOR)
@@ -655,8 +669,8 @@ class ExperientialMemory:
     def _prepare(self, rec: Record, cache: dict[int, tuple[bytes, str]]) -> dict[str, Any]:
         """Validate and encode one record (no writes)."""
         check_record_fields(rec)
-        images = []
-        refs = []
+        images: list[tuple[bytes, str]] = []
+        refs: list[str | None] = []
         for what, img in (("image", rec.image), ("annotated_image", rec.annotated_image)):
             if img is None:
                 refs.append(None)

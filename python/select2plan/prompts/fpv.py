@@ -19,7 +19,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from select2plan.annotate.fpv import CommandSet
+from select2plan.envs.fpv.commands import CommandSet
+from select2plan.errors import InputError
 from select2plan.prompts.tpv import PromptTemplates
 from select2plan.vlm.base import Conversation, ImagePart, Turn
 
@@ -95,7 +96,7 @@ def build_fpv_conversation(live: ImagePart, target: str, episodic_text: str,
     t = templates or FPVPromptTemplates.load()
     cs = commands if commands is not None else CommandSet.default()
     if not isinstance(target, str) or not target.strip():
-        raise ValueError(f"target: expected a non-empty object type, got {target!r}")
+        raise InputError(f"target: expected a non-empty object type, got {target!r}")
     hidden = _hidden(cs)
     system = t.render("fpv_system", max_steps=max_steps, command_list=command_list(cs),
                       hidden_commands=hidden, done_command=_done_command(cs),

@@ -20,6 +20,8 @@ from typing import Any, ClassVar, Self
 import numpy as np
 import numpy.typing as npt
 
+from select2plan._deps import cv2_module
+from select2plan.errors import InputError
 from select2plan.vlm.base import Conversation, ImagePart, Turn
 
 TPV_ANSWER_SCHEMA: dict[str, Any] = {
@@ -50,7 +52,7 @@ class PromptTemplates:
     def load(cls, directory: str | Path | None = None) -> Self:
         """Shipped templates, each replaced by ``<directory>/<name>.txt`` where that exists."""
         if directory is not None and not Path(directory).is_dir():
-            raise ValueError(f"templates: {directory} is not a folder")
+            raise InputError(f"templates: {directory} is not a folder")
         texts, sources = {}, {}
         pkg = resources.files("select2plan.prompts") / "templates"
         for name in cls.NAMES:
@@ -63,11 +65,11 @@ class PromptTemplates:
         return cls(texts, sources)
 
     def render(self, name: str, **values: Any) -> str:
-        """Fill one template; ValueError naming a placeholder that has no value."""
+        """Fill one template; :class:`InputError` naming a placeholder that has no value."""
         try:
             return Template(self.texts[name]).substitute(**values).strip()
         except KeyError as e:
-            raise ValueError(f"template {self.sources[name]}: no value for ${e.args[0]}") from None
+            raise InputError(f"template {self.sources[name]}: no value for ${e.args[0]}") from None
 
     def digest(self) -> str:
         """sha256 of the templates in use (run manifests record it)."""
@@ -81,11 +83,11 @@ class PromptTemplates:
 
 def encode_png(image: npt.NDArray[np.uint8]) -> ImagePart:
     """A BGR image as an inline PNG part."""
-    import cv2
+    cv2 = cv2_module()
 
     ok, buf = cv2.imencode(".png", np.ascontiguousarray(image))
     if not ok:
-        raise ValueError("image: could not be encoded as PNG")
+        raise InputError("image: could not be encoded as PNG")
     return ImagePart(buf.tobytes(), "image/png")
 
 

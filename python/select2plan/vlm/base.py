@@ -13,6 +13,8 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal, Protocol, runtime_checkable
 
+from select2plan.errors import InputError, ServiceError
+
 
 @dataclass(frozen=True)
 class ImagePart:
@@ -42,14 +44,14 @@ class Conversation:
 
     def __post_init__(self) -> None:
         if not self.turns:
-            raise ValueError("turns: a conversation needs at least one user turn")
+            raise InputError("turns: a conversation needs at least one user turn")
         for i, t in enumerate(self.turns):
             want = "user" if i % 2 == 0 else "model"
             if t.role != want:
-                raise ValueError(f"turns: turn {i} is {t.role!r}, expected {want!r} (turns "
+                raise InputError(f"turns: turn {i} is {t.role!r}, expected {want!r} (turns "
                                  "alternate user / model, starting with user)")
         if self.turns[-1].role != "user":
-            raise ValueError("turns: the last turn must be the user's")
+            raise InputError("turns: the last turn must be the user's")
 
 
 @dataclass
@@ -87,8 +89,9 @@ class VLMReply:
     repairs: int = 0
 
 
-class VLMError(Exception):
-    """Base of every VLM client error."""
+class VLMError(ServiceError):
+    """Base of every VLM client error (a :class:`~select2plan.errors.ServiceError`: the CLI
+    exits 5)."""
 
 
 class VLMHTTPError(VLMError):

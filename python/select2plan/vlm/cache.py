@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
+from select2plan.errors import InputError
 from select2plan.vlm.base import Conversation, Usage, VLMError
 
 CacheMode = Literal["readwrite", "read", "off"]
@@ -86,7 +87,7 @@ class ResponseCache:
 
     def __init__(self, dir: str | os.PathLike[str], mode: CacheMode = "readwrite") -> None:
         if mode not in ("readwrite", "read", "off"):
-            raise ValueError(f"mode: expected 'readwrite', 'read' or 'off', got {mode!r}")
+            raise InputError(f"mode: expected 'readwrite', 'read' or 'off', got {mode!r}")
         self.dir = Path(dir)
         self.mode: CacheMode = mode
 
@@ -96,7 +97,7 @@ class ResponseCache:
     def path(self, key: str) -> Path:
         """Where the answer for ``key`` lives."""
         if len(key) < 3 or not all(c in "0123456789abcdef" for c in key):
-            raise ValueError(f"key: expected a hex digest, got {key!r}")
+            raise InputError(f"key: expected a hex digest, got {key!r}")
         return self.dir / key[:2] / f"{key}.json"
 
     def get(self, key: str) -> CachedAnswer | None:

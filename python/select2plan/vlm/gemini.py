@@ -18,10 +18,8 @@ import time
 from collections.abc import Callable, Mapping
 from typing import Any, Literal
 
-from google import genai
-from google.genai import errors as genai_errors
-from google.genai import types
-
+from select2plan._deps import missing
+from select2plan.errors import InputError
 from select2plan.vlm.base import Conversation, VLMHTTPError
 from select2plan.vlm.cache import ResponseCache
 from select2plan.vlm.retry import (
@@ -31,6 +29,13 @@ from select2plan.vlm.retry import (
     TransientKind,
     retry_after_from_headers,
 )
+
+try:
+    from google import genai
+    from google.genai import errors as genai_errors
+    from google.genai import types
+except ImportError as e:  # the install hint (and the no-VLM fallback) from the one table
+    raise missing("google.genai", "the Gemini client", e) from e
 
 GeminiJSONMode = Literal["json_schema", "openapi", "json_object", "none"]
 
@@ -102,13 +107,13 @@ class GeminiClient(ExchangeClient):
                          price_out_per_mtok=price_out_per_mtok, check_schema=check_schema,
                          sleep=sleep, clock=clock, seed=seed)
         if json_mode not in ("json_schema", "openapi", "json_object", "none"):
-            raise ValueError(f"json_mode: expected 'json_schema', 'openapi', 'json_object' or "
+            raise InputError(f"json_mode: expected 'json_schema', 'openapi', 'json_object' or "
                              f"'none', got {json_mode!r}")
         if timeout_s <= 0:
-            raise ValueError(f"timeout_s must be > 0, got {timeout_s}")
+            raise InputError(f"timeout_s must be > 0, got {timeout_s}")
         key = api_key or os.environ.get("GEMINI_API_KEY") or os.environ.get("GOOGLE_API_KEY")
         if not key:
-            raise ValueError("api_key: no Gemini API key; pass api_key= or set GEMINI_API_KEY "
+            raise InputError("api_key: no Gemini API key; pass api_key= or set GEMINI_API_KEY "
                              "(get one at https://aistudio.google.com/apikey)")
         self.base_url = base_url
         self.api_version = api_version

@@ -15,8 +15,8 @@ import time
 from collections.abc import Callable, Mapping
 from typing import Any, Literal
 
-import openai
-
+from select2plan._deps import missing
+from select2plan.errors import InputError
 from select2plan.vlm.base import Conversation, VLMHTTPError
 from select2plan.vlm.cache import ResponseCache
 from select2plan.vlm.retry import (
@@ -26,6 +26,11 @@ from select2plan.vlm.retry import (
     TransientKind,
     retry_after_from_headers,
 )
+
+try:
+    import openai
+except ImportError as e:  # the install hint (and the no-VLM fallback) from the one table
+    raise missing("openai", "the OpenAI-compatible client", e) from e
 
 OpenAIJSONMode = Literal["json_schema", "json_object", "none"]
 
@@ -61,13 +66,13 @@ class OpenAICompatClient(ExchangeClient):
                          price_out_per_mtok=price_out_per_mtok, check_schema=check_schema,
                          sleep=sleep, clock=clock, seed=seed)
         if not base_url:
-            raise ValueError("base_url: required, e.g. 'http://localhost:8000/v1' (vLLM) or "
+            raise InputError("base_url: required, e.g. 'http://localhost:8000/v1' (vLLM) or "
                              "'http://localhost:11434/v1' (Ollama)")
         if json_mode not in ("json_schema", "json_object", "none"):
-            raise ValueError(f"json_mode: expected 'json_schema', 'json_object' or 'none', "
+            raise InputError(f"json_mode: expected 'json_schema', 'json_object' or 'none', "
                              f"got {json_mode!r}")
         if timeout_s <= 0:
-            raise ValueError(f"timeout_s must be > 0, got {timeout_s}")
+            raise InputError(f"timeout_s must be > 0, got {timeout_s}")
         self.base_url = base_url
         self.timeout_s = float(timeout_s)
         self.temperature = temperature

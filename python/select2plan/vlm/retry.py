@@ -17,6 +17,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from select2plan.errors import InputError
 from select2plan.vlm.base import (
     Conversation,
     Turn,
@@ -46,9 +47,11 @@ class VLMConnectionError(VLMError):
 TransientKind = Literal["rate_limited", "server", "timeout", "connection"]
 
 
-class TransientError(Exception):
+class TransientError(VLMError):
     """Raised by a client's ``_send`` for a failure worth retrying; ``retry_after_s`` is what
-    the server asked for (``Retry-After`` or an equivalent), if anything."""
+    the server asked for (``Retry-After`` or an equivalent), if anything. The loop turns the
+    last one into :class:`VLMRateLimited`, :class:`VLMHTTPError`, :class:`VLMTimeout` or
+    :class:`VLMConnectionError`; it is a :class:`VLMError` should a caller ever see one."""
 
     def __init__(self, message: str, *, kind: TransientKind, status: int | None = None,
                  retry_after_s: float | None = None) -> None:
@@ -81,11 +84,11 @@ class RetryPolicy:
 
     def __post_init__(self) -> None:
         if self.max_retries < 0 or self.max_repairs < 0:
-            raise ValueError("max_retries and max_repairs must be >= 0")
+            raise InputError("max_retries and max_repairs must be >= 0")
         if self.backoff_initial_s < 0 or self.backoff_max_s < 0:
-            raise ValueError("backoff times must be >= 0")
+            raise InputError("backoff times must be >= 0")
         if self.deadline_s is not None and self.deadline_s <= 0:
-            raise ValueError("deadline_s must be > 0 (or None)")
+            raise InputError("deadline_s must be > 0 (or None)")
 
 
 def parse_retry_after(value: str | None, *, now: float | None = None) -> float | None:
@@ -180,7 +183,7 @@ class ExchangeClient:
                  clock: Callable[[], float] = time.monotonic,
                  seed: int | None = None) -> None:
         if not isinstance(model, str) or not model.strip():
-            raise ValueError("model: a model id is required (e.g. 'gemini-2.5-flash')")
+            raise InputError("model: a model id is required (e.g. 'gemini-2.5-flash')")
         self.model = model
         self.policy = RetryPolicy(max_retries=max_retries, max_repairs=max_repairs,
                                   backoff_initial_s=backoff_initial_s,
