@@ -9,8 +9,8 @@ import cv2
 import numpy as np
 import pytest
 
-from select2plan._geometry import Keypoints, concentric_keypoints
 from select2plan.annotate import TPVAnnotation, annotate_tpv, default_font_scale, draw_label
+from select2plan.keypoints import Keypoints, concentric_keypoints
 from select2plan.perception import detect_red_goal
 
 

@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 
 import select2plan
 from select2plan import Keypoints, concentric_keypoints, floor_clearance
+from select2plan.keypoints import KeypointParams
 
 
 def blob_mask(rng: np.random.Generator, h: int, w: int, blobs: int) -> np.ndarray:
@@ -333,3 +334,47 @@ def test_floor_clearance_bad_input():
 
 def test_exported():
     assert select2plan.concentric_keypoints is concentric_keypoints
+
+
+# -- one keypoint parameters type ------------------------------------------------------------
+
+
+def test_keypoint_params_is_the_one_type_with_one_default_layout():
+    from select2plan import keypoints as kpm
+    from select2plan.datasets.tpv import KeypointParams as DatasetParams
+    from select2plan.envs import KeypointParams as EnvsParams
+    from select2plan.planners import KeypointSettings
+
+    assert DatasetParams is EnvsParams is KeypointSettings is kpm.KeypointParams
+    d = kpm.KeypointParams.default()
+    assert (d.ring_spacing, d.point_spacing, d.clearance) == (
+        kpm.DEFAULT_RING_SPACING, kpm.DEFAULT_RING_SPACING, kpm.DEFAULT_CLEARANCE) == (
+        45.0, 45.0, 6.0)
+    half = kpm.KeypointParams.default(320, 240)
+    assert (half.ring_spacing, half.clearance) == (22.5, 3.0)
+    assert kpm.KeypointParams.default_for(320, 240) == half
+    # the field defaults are the dataset format's: a missing key means the same value
+    assert kpm.KeypointParams.from_json({"ring_spacing": 30}) == kpm.KeypointParams(30)
+    assert kpm.KeypointParams.from_json(d.to_json()) == d
+    with pytest.raises(ValueError, match="^ring_spacing:"):
+        kpm.KeypointParams(ring_spacing=0)
+    with pytest.raises(ValueError, match="unknown key 'spacing'"):
+        kpm.KeypointParams.from_json({"ring_spacing": 3, "spacing": 1})
+    with pytest.raises(ValueError, match="^on_floor:"):
+        kpm.KeypointParams(5.0, on_floor=True).compute(ONES, (30.0, 25.0))
+
+
+def test_keypoint_params_compute_is_concentric_keypoints():
+    p = KeypointParams(ring_spacing=7.0, clearance=1.5, start_angle=0.3)
+    got = p.compute(ONES.astype(bool), (30.0, 25.0))
+    want = concentric_keypoints(ONES, (30.0, 25.0), ring_spacing=7.0, clearance=1.5,
+                                start_angle=0.3)
+    assert np.array_equal(got.labels, want.labels) and np.array_equal(got.xy, want.xy)
+
+
+def test_old_geometry_module_re_exports():
+    from select2plan import _geometry, keypoints
+
+    assert _geometry.Keypoints is keypoints.Keypoints
+    assert _geometry.concentric_keypoints is keypoints.concentric_keypoints
+    assert _geometry.shortest_paths is keypoints.shortest_paths

@@ -21,6 +21,8 @@ from select2plan.perception import (  # noqa: E402
     FloorMaskError,
     GoalNotFound,
     MaskFileNotFound,
+    PerceptionError,
+    RobotDetection,
     RobotLocator,
     RobotNotFound,
     RobotPose,
@@ -84,7 +86,8 @@ def angle_diff(a: float, b: float) -> float:
 def test_aruco_position_and_heading(angle):
     img, (cx, cy), heading = paste_marker(floor_image(), 7, (301.3, 257.8), angle)
     pose = ArucoLocator("DICT_4X4_50", marker_id=7).locate(img)
-    assert isinstance(pose, RobotPose) and pose.source == "aruco"
+    assert isinstance(pose, RobotDetection) and pose.source == "aruco"
+    assert RobotPose is RobotDetection  # the deprecated name
     assert math.hypot(pose.x - cx, pose.y - cy) < 2.0, (pose, cx, cy)
     assert angle_diff(pose.heading, heading) < math.radians(3.0), (pose.heading, heading)
     assert pose.xy == (pose.x, pose.y) and pose.confidence == 1.0
@@ -250,11 +253,15 @@ def test_yolo_locator_bad_arguments(yolo_weights, tmp_path):
 
 
 def test_missing_extra_names_the_install_command(monkeypatch, tmp_path):
-    with pytest.raises(ImportError, match=r'pip install "select2plan\[yolo\]"'):
-        require("select2plan_no_such_module", "yolo")
+    from select2plan.errors import MissingDependencyError
+
     weights = tmp_path / "w.pt"
     weights.write_bytes(b"not used")
     monkeypatch.setitem(sys.modules, "ultralytics", None)  # makes `import ultralytics` fail
+    with pytest.raises(MissingDependencyError, match=r'pip install "select2plan\[yolo\]"') as e:
+        require("ultralytics", "the YOLO robot locator")
+    assert e.value.extra == "yolo" and "ArUco" in str(e.value)  # the offline alternative
+    assert isinstance(e.value, ImportError)
     with pytest.raises(ImportError, match=r'select2plan\[yolo\]'):
         YoloLocator(weights)
     monkeypatch.setitem(sys.modules, "segment_anything", None)
@@ -310,6 +317,10 @@ def test_mask_file_errors(tmp_path):
     with pytest.raises(FloorMaskError, match="empty"):
         save_floor_mask(np.zeros((4, 4)), tmp_path / "z.png")
     assert issubclass(MaskFileNotFound, ValueError)
+    assert issubclass(MaskFileNotFound, FileNotFoundError)
+    from select2plan.errors import InputError
+
+    assert issubclass(PerceptionError, InputError)  # the package's one hierarchy
 
 
 # ---------------------------------------------------------------------------------------------

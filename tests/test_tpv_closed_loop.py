@@ -15,6 +15,30 @@ from select2plan.envs import (
     oracle_planner,
     run_closed_loop,
 )
+from select2plan.keypoints import Keypoints
+from select2plan.planners import (
+    GeometricPlanner,
+    OracleTPVPlanner,
+    Plan,
+    TPVInput,
+    TPVPlannerProtocol,
+)
+
+
+class LabelPlanner:
+    """A test planner: labels from a function of (input, keypoints), calls recorded."""
+
+    name = "test"
+
+    def __init__(self, choose):
+        self.choose = choose
+        self.calls: list[TPVInput] = []
+
+    def plan(self, inp: TPVInput, keypoints: Keypoints | None = None) -> Plan:
+        self.calls.append(inp)
+        labels = [int(v) for v in self.choose(inp, keypoints)]
+        return Plan(labels=labels, pixel_path=np.zeros((0, 2), np.float32), dangerous=[],
+                    explanation="", planner=self.name, keypoints=keypoints)
 
 
 @pytest.fixture(scope="module")
@@ -27,18 +51,24 @@ def test_oracle_plans_are_driven_without_collision(world):
     scene, frames = world
     reached = 0
     for f in frames:
+        oracle = OracleTPVPlanner(scene, horizon=4)
         calls = []
 
-        def planner(frame, calls=calls):
-            calls.append(frame)
-            return oracle_planner(4)(frame)
+        def plan(inp, keypoints, oracle=oracle, calls=calls):
+            calls.append(inp)
+            return oracle.plan(inp, keypoints).labels
 
-        run = run_closed_loop(scene, f.robot.floor, (f.goal.floor_x, f.goal.floor_y), planner)
+        run = run_closed_loop(scene, f.robot.floor, (f.goal.floor_x, f.goal.floor_y),
+                              LabelPlanner(plan))
         assert isinstance(run, ClosedLoopRun)
         assert not run.collided, run.stop_reason
         clear = scene.clearance(run.poses[:, :2])
         assert clear.min() >= scene.robot_radius
         assert len(calls) == len(run.plans) + (0 if run.reached else 1)
+        # the planner saw the frame rendered where each plan starts
+        for inp, p in zip(calls, run.plans, strict=False):
+            assert inp.robot_xy == (p.frame.robot.x, p.frame.robot.y)
+            assert (inp.image == p.frame.image).all()
         # every plan starts where the robot was when it was made, from a frame rendered there
         for p in run.plans:
             assert p.frame is not None
@@ -69,12 +99,13 @@ def test_replans_after_the_requested_number_of_points(world):
         assert d < 0.15
 
 
-def riskiest_label(scene, frame) -> list[int]:
+def riskiest_label(scene, inp, keypoints) -> list[int]:
     """A reckless planner: the keypoint closest to an obstacle or wall, beyond the first ring."""
-    kf = scene.to_floor(frame.keypoints.xy.astype(np.float64))
+    kf = scene.to_floor(keypoints.xy.astype(np.float64))
+    robot = scene.to_floor(np.asarray([inp.robot_xy]))[0]
     clear = scene.clearance(kf)
-    far = np.hypot(kf[:, 0] - frame.robot.floor.x, kf[:, 1] - frame.robot.floor.y) > 0.5
-    return [int(frame.keypoints.labels[np.flatnonzero(far)[np.argmin(clear[far])]])]
+    far = np.hypot(kf[:, 0] - robot[0], kf[:, 1] - robot[1]) > 0.5
+    return [int(keypoints.labels[np.flatnonzero(far)[np.argmin(clear[far])]])]
 
 
 def test_a_plan_into_an_obstacle_collides(world):
@@ -83,7 +114,8 @@ def test_a_plan_into_an_obstacle_collides(world):
     kf = scene.to_floor(f.keypoints.xy.astype(np.float64))
     assert scene.clearance(kf).min() < scene.robot_radius  # such keypoints exist
     run = run_closed_loop(scene, f.robot.floor, (f.goal.floor_x, f.goal.floor_y),
-                          lambda frame: riskiest_label(scene, frame), max_plans=5)
+                          LabelPlanner(lambda inp, kp: riskiest_label(scene, inp, kp)),
+                          max_plans=5)
     assert run.collided and run.stop_reason == "collision"
     hit = run.poses[run.collision_step]
     assert scene.clearance(hit[None, :2])[0] < scene.robot_radius
@@ -137,11 +169,39 @@ def test_bad_arguments(world):
     with pytest.raises(ValueError, match="^start:.*touches"):
         run_closed_loop(scene, (ob[0], ob[1], 0.0), goal)
     with pytest.raises(ValueError, match="label 9999"):
-        run_closed_loop(scene, start, goal, lambda frame: [9999])
+        run_closed_loop(scene, start, goal, LabelPlanner(lambda inp, kp: [9999]))
+    with pytest.raises(TypeError, match="^planner:"):
+        run_closed_loop(scene, start, goal, lambda frame: [1])  # a label callable is refused
     with pytest.raises(ValueError, match="^horizon:"):
+        OracleTPVPlanner(scene, horizon=0)
+    with pytest.raises(ValueError, match="^horizon:"), pytest.warns(DeprecationWarning):
         oracle_planner(0)
     with pytest.raises(ValueError, match="^wheel_base:"):
         run_closed_loop(scene, start, goal, wheel_base=0.3)
+
+
+def test_any_tpv_planner_drives_the_loop(world):
+    """The loop takes the protocol: the geometric fallback drives it too; the oracle is the
+    default and matches the frames' own ground truth."""
+    scene, frames = world
+    f = frames[1]
+    assert isinstance(GeometricPlanner(), TPVPlannerProtocol)
+    assert isinstance(OracleTPVPlanner(scene), TPVPlannerProtocol)
+    goal = (f.goal.floor_x, f.goal.floor_y)
+    run = run_closed_loop(scene, f.robot.floor, goal, GeometricPlanner(), max_plans=3,
+                          keep_frames=False)
+    assert run.plans and all(len(p.labels) <= 4 for p in run.plans)
+    default = run_closed_loop(scene, f.robot.floor, goal, max_plans=1)
+    inp = TPVInput(image=f.image, robot_xy=(f.robot.x, f.robot.y),
+                   goal=(f.goal.x, f.goal.y, f.goal.radius), floor_mask=f.floor_mask)
+    plan = OracleTPVPlanner(scene).plan(inp, keypoints=f.keypoints)
+    assert plan.ok and plan.labels == list(f.ground_truth.labels[:4])
+    assert plan.dangerous == list(f.ground_truth.dangerous)
+    assert list(default.plans[0].labels) == list(
+        default.plans[0].frame.ground_truth.labels[:4])
+    with pytest.warns(DeprecationWarning):
+        legacy = oracle_planner(4)
+    assert list(legacy(f)) == plan.labels
 
 
 def test_cli_sim_tpv(tmp_path):

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from select2plan import cli
-from select2plan.envs import tpv_dataset as td
-from select2plan.envs import tpv_synth as ts
+from select2plan.datasets import tpv as td
+from select2plan.envs import tpv as ts
 
 
 @pytest.fixture(scope="module")
@@ -274,13 +274,13 @@ def test_cli_synth_tpv_writes_a_loadable_dataset(tmp_path, capsys):
             "--cameras", "2", "--width", "160", "--height", "120"]
     assert cli.main(argv) == 0
     io = capsys.readouterr()
-    assert "wrote 2 frames (1 rooms x 2 cameras x 1 frames)" in io.out
-    assert "2/2" in io.err and "#" in io.err
+    assert "wrote 2 frames (1 rooms x 2 cameras x 1 frames)" in io.err  # prose on stderr
+    assert json.loads(io.out)["frames"] == 2  # one JSON document on stdout
     ds = td.load_tpv_dataset(out)
     assert len(ds) == 2 and ds[0].image_size == (160, 120)
     assert ds.meta["generator"]["seed"] == 3 and len(ds.meta["scenes"]) == 2
     first = (out / ds[0].frame).read_bytes()
-    assert cli.main(argv) == 2  # refuses a non-empty folder
+    assert cli.main(argv) == 3  # refuses a non-empty folder (bad input: exit 3)
     assert "is not empty" in capsys.readouterr().err
     assert cli.main([*argv, "--overwrite"]) == 0
     assert (out / ds[0].frame).read_bytes() == first
@@ -383,3 +383,43 @@ def test_masks_with_small_or_16_bit_values_are_floor(tmp_path, frames):
         want = td.KeypointParams(ring_spacing=40).compute(fr.floor_mask, (fr.robot.x,
                                                                            fr.robot.y))
         assert len(ds[0].keypoints) == len(want)
+
+
+def test_writer_takes_a_dataset_frame_from_any_source(tmp_path, frames):
+    """The format depends on no environment: a plain DatasetFrame is written as is."""
+    fr = frames[0]
+    df = td.DatasetFrame(image=fr.image, floor_mask=fr.floor_mask,
+                         robot=td.TPVRobot(fr.robot.x, fr.robot.y, None),
+                         goal=td.TPVGoal(fr.goal.x, fr.goal.y, 5.0),
+                         keypoint_params=td.KeypointParams(ring_spacing=30.0),
+                         ground_truth=(), room="lab", camera="cctv", source="human",
+                         extra={"note": "mine"})
+    with td.TPVDatasetWriter(tmp_path / "d") as w:
+        rec = w.add_frame(df)
+        w.add_frame(fr)  # a synthetic frame converts itself
+    assert rec.id == "cctv-00000" and rec.extra == {"note": "mine"}
+    ds = td.load_tpv_dataset(tmp_path / "d")
+    assert [r.source for r in ds] == ["human", "robot"] and ds[1].id == fr.frame_id
+
+
+def test_dataset_package_imports_no_environment():
+    import subprocess
+    import sys
+
+    code = ("import sys, select2plan.datasets, select2plan.datasets.tpv.writer; "
+            "print(sorted(m for m in sys.modules if m.startswith(('select2plan.envs', "
+            "'select2plan.planners', 'select2plan.annotate', 'select2plan.cli'))))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.strip() == "[]"
+
+
+def test_dataset_errors_are_input_errors_and_old_paths_re_export():
+    from select2plan.envs import tpv_dataset
+    from select2plan.errors import InputError, Select2PlanError
+
+    assert issubclass(td.TPVDatasetError, InputError)
+    assert issubclass(td.TPVDatasetError, Select2PlanError)
+    assert issubclass(td.TPVDatasetError, ValueError)
+    for name in tpv_dataset.__all__:
+        assert getattr(tpv_dataset, name) is getattr(td, name)

@@ -8,9 +8,8 @@ import cv2
 import numpy as np
 import pytest
 
-from select2plan._geometry import Keypoints
-from select2plan.envs import tpv_synth as ts
-from select2plan.envs.tpv_dataset import KeypointParams
+from select2plan.envs import tpv as ts
+from select2plan.keypoints import KeypointParams, Keypoints
 
 
 @pytest.fixture(scope="module")
@@ -331,3 +330,31 @@ def test_bad_arguments_raise_value_error():
         ts.generate_scene(1, 0, 0, width=8, height=8)
     with pytest.raises(ValueError, match="floor_polygon"):
         ts.TPVScene([[0, 0], [1, 1]], [], _corridor_scene().camera)
+
+
+def test_old_module_paths_re_export_the_new_names():
+    from select2plan import envs
+    from select2plan.envs import tpv_closed_loop, tpv_synth
+    from select2plan.envs.tpv import closed_loop, generate, scene, state
+
+    assert tpv_synth.TPVScene is scene.TPVScene is envs.TPVScene is ts.TPVScene
+    assert tpv_synth.generate_frames is generate.generate_frames is envs.generate_frames
+    assert tpv_synth.RobotPose is state.FloorPose is envs.RobotPose is envs.FloorPose
+    assert tpv_closed_loop.run_closed_loop is closed_loop.run_closed_loop
+    for name in envs.__all__:
+        assert getattr(envs, name) is not None
+
+
+def test_synthetic_frame_converts_to_a_dataset_record(frames):
+    from select2plan.datasets.tpv import DatasetFrame, SupportsDatasetFrame
+
+    fr = frames[0]
+    assert isinstance(fr, SupportsDatasetFrame)
+    df = fr.as_dataset_frame()
+    assert isinstance(df, DatasetFrame)
+    assert df.id == fr.frame_id and df.ground_truth == fr.ground_truth.labels
+    assert df.floor["robot"]["x"] == pytest.approx(fr.robot.floor.x, abs=1e-6)
+    assert (df.robot.x, df.robot.y) == (fr.robot.x, fr.robot.y)
+    bare = ts.generate_scene(0, 0, 0).render(fr.robot.floor)  # no goal, no ground truth
+    with pytest.raises(ValueError, match="no ground truth"):
+        bare.as_dataset_frame()

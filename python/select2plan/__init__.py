@@ -14,7 +14,7 @@ from select2plan._core import (
     floor_clearance,
     mmr,
 )
-from select2plan._geometry import Keypoints, concentric_keypoints
+from select2plan.keypoints import Keypoints, concentric_keypoints
 
 __all__ = [
     "DifferentialDrive",

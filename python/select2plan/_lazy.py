@@ -27,11 +27,10 @@ def lazy_attributes(package: str, names: Mapping[str, str], namespace: dict[str,
     return __getattr__, __dir__
 
 
-def require(module: str, extra: str, what: str = "this feature") -> Any:
-    """Import an optional dependency, or raise ImportError naming the extra that installs it."""
-    try:
-        return importlib.import_module(module)
-    except ImportError as e:
-        raise ImportError(
-            f"{module} is needed for {what} but could not be imported ({e}); install it with: "
-            f'pip install "select2plan[{extra}]"') from e
+def require(module: str, extra: str | None = None, what: str = "this feature") -> Any:
+    """Import an optional dependency, or raise MissingDependencyError naming the extra that
+    installs it (the hint comes from the one table in :mod:`select2plan._deps`; ``extra`` is
+    kept for old callers and ignored)."""
+    from select2plan._deps import require as _require
+
+    return _require(module, what)

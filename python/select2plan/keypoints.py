@@ -1,19 +1,30 @@
-"""TPV keypoints: the concentric rings of numbered floor points and their label <-> pixel map.
+"""TPV keypoints: the concentric rings of numbered floor points, their parameters and graph.
 
-The geometry runs in the Rust core (``rust/keypoints.rs``); this module wraps its arrays in a
-small frozen dataclass that the annotator, the planners and the dataset format share.
+The geometry runs in the Rust core (``rust/keypoints.rs``); this module wraps its arrays in
+:class:`Keypoints` and holds the ONE parameters type, :class:`KeypointParams`, that the dataset
+format, the planners and the synthetic world share, with the default layout written once
+(:data:`DEFAULT_RING_SPACING`, :data:`DEFAULT_CLEARANCE` at :data:`DEFAULT_WIDTH` pixels).
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+import heapq
+import math
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
-from select2plan import _core
+from select2plan._core import concentric_keypoints as _core_keypoints
+
+#: The default layout (the paper-like one for 640x480 frames): rings this many pixels apart...
+DEFAULT_RING_SPACING = 45.0
+#: ...points kept this many pixels away from non-floor...
+DEFAULT_CLEARANCE = 6.0
+#: ...at this frame width; :meth:`KeypointParams.default` scales both to other widths.
+DEFAULT_WIDTH = 640
 
 
 @dataclass(frozen=True, eq=False)
@@ -136,7 +147,7 @@ def concentric_keypoints(
     ``ring_spacing``, ``point_spacing`` and ``max_radius`` are then floor units (e.g. metres)
     and far points are not denser on the floor than near ones; ``clearance`` stays in pixels.
     """
-    labels, xy, ring, angle, floor_xy = _core.concentric_keypoints(
+    labels, xy, ring, angle, floor_xy = _core_keypoints(
         floor_mask, center, ring_spacing=ring_spacing, point_spacing=point_spacing,
         max_radius=max_radius, clearance=clearance, start_angle=start_angle,
         floor_homography=floor_homography)
@@ -150,8 +161,6 @@ def shortest_paths(adjacency: Sequence[Sequence[tuple[int, float]]], source: int
 
     ``adjacency[u]`` lists ``(v, length)`` edges; shared by the synthetic ground truth and the
     geometric fallback planner so both mean the same by "shortest safe path"."""
-    import heapq
-
     n = len(adjacency)
     dist = np.full(n, np.inf)
     prev = np.full(n, -1, dtype=np.int64)
@@ -167,3 +176,99 @@ def shortest_paths(adjacency: Sequence[Sequence[tuple[int, float]]], source: int
                 prev[v] = u
                 heapq.heappush(heap, (d + w, v))
     return dist, prev
+
+
+_PARAM_KEYS = ("ring_spacing", "point_spacing", "max_radius", "clearance", "start_angle",
+               "on_floor")
+
+
+@dataclass(frozen=True)
+class KeypointParams:
+    """Parameters of :func:`concentric_keypoints` for one frame (the dataset's
+    ``keypoint_params``, the planners' layout, the synthetic world's).
+
+    Pixels by default; with ``on_floor`` the rings are laid on the floor plane through the
+    frame's homography and ``ring_spacing``, ``point_spacing``, ``max_radius`` are floor units
+    (``clearance`` stays in pixels). The field defaults are the dataset format's (a missing key
+    means this value); :meth:`default` is the default layout.
+    """
+
+    ring_spacing: float
+    point_spacing: float | None = None
+    max_radius: float | None = None
+    clearance: float = 0.0
+    start_angle: float = 0.0
+    on_floor: bool = False
+
+    def __post_init__(self) -> None:
+        def positive(name: str, v: float | None, optional: bool) -> None:
+            if v is None and optional:
+                return
+            if (v is None or isinstance(v, bool) or not isinstance(v, int | float)
+                    or not math.isfinite(v) or v <= 0):
+                raise ValueError(f"{name}: must be a positive number, got {v!r}")
+
+        positive("ring_spacing", self.ring_spacing, False)
+        positive("point_spacing", self.point_spacing, True)
+        positive("max_radius", self.max_radius, True)
+        for name in ("clearance", "start_angle"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                raise ValueError(f"{name}: must be a finite number, got {v!r}")
+        if self.clearance < 0:
+            raise ValueError(f"clearance: must be >= 0, got {self.clearance!r}")
+        if not isinstance(self.on_floor, bool):
+            raise ValueError(f"on_floor: must be true or false, got {self.on_floor!r}")
+
+    @classmethod
+    def default(cls, width: int = DEFAULT_WIDTH, height: int | None = None) -> KeypointParams:
+        """The default layout scaled to a frame ``width`` pixels wide: rings
+        :data:`DEFAULT_RING_SPACING` px apart and :data:`DEFAULT_CLEARANCE` px clearance at
+        :data:`DEFAULT_WIDTH` px (``height`` is accepted for symmetry and not used)."""
+        s = width / float(DEFAULT_WIDTH)
+        spacing = round(DEFAULT_RING_SPACING * s, 3)
+        return cls(ring_spacing=spacing, point_spacing=spacing,
+                   clearance=round(DEFAULT_CLEARANCE * s, 3))
+
+    @classmethod
+    def default_for(cls, width: int, height: int) -> KeypointParams:
+        """The default layout for a ``width`` x ``height`` frame (same as :meth:`default`)."""
+        return cls.default(width, height)
+
+    def to_json(self) -> dict[str, Any]:
+        """The parameters as stored in a dataset record's ``keypoint_params``."""
+        return {"ring_spacing": self.ring_spacing, "point_spacing": self.point_spacing,
+                "max_radius": self.max_radius, "clearance": self.clearance,
+                "start_angle": self.start_angle, "on_floor": self.on_floor}
+
+    @classmethod
+    def from_json(cls, d: Any) -> KeypointParams:
+        """Inverse of :meth:`to_json` (missing keys take the field defaults); ValueError
+        naming the bad key."""
+        if not isinstance(d, Mapping):
+            raise ValueError(f"must be an object, got {type(d).__name__}")
+        unknown = set(d) - set(_PARAM_KEYS)
+        if unknown:
+            raise ValueError(f"unknown key {sorted(unknown)[0]!r}")
+        if "ring_spacing" not in d:
+            raise ValueError("ring_spacing: missing")
+        return cls(**{k: d[k] for k in _PARAM_KEYS if k in d})
+
+    def compute(self, floor_mask: npt.ArrayLike, center: Sequence[float], *,
+                homography: npt.ArrayLike | None = None) -> Keypoints:
+        """Keypoints of one frame (``homography``: image -> floor, needed with ``on_floor``)."""
+        mask = np.ascontiguousarray(np.asarray(floor_mask) != 0, dtype=np.uint8)
+        if self.on_floor and homography is None:
+            raise ValueError("on_floor: the rings are laid on the floor but there is no "
+                             "homography")
+        H = np.asarray(homography, dtype=np.float64) if self.on_floor else None
+        return concentric_keypoints(
+            mask, (float(center[0]), float(center[1])), ring_spacing=float(self.ring_spacing),
+            point_spacing=None if self.point_spacing is None else float(self.point_spacing),
+            max_radius=None if self.max_radius is None else float(self.max_radius),
+            clearance=float(self.clearance), start_angle=float(self.start_angle),
+            floor_homography=H)
+
+
+__all__ = ["DEFAULT_CLEARANCE", "DEFAULT_RING_SPACING", "DEFAULT_WIDTH", "KeypointParams",
+           "Keypoints", "concentric_keypoints", "shortest_paths"]

@@ -20,8 +20,9 @@ from typing import Any, Literal
 import numpy as np
 import numpy.typing as npt
 
-from select2plan._geometry import Keypoints
-from select2plan.perception._common import as_bgr_image, as_point, cv2_module
+from select2plan._deps import cv2_module
+from select2plan.keypoints import Keypoints
+from select2plan.perception._common import as_bgr_image, as_point
 from select2plan.perception.goal import RED_BGR, draw_goal
 
 Color = tuple[int, int, int]

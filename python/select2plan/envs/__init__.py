@@ -1,6 +1,6 @@
 """Environments: the synthetic TPV (CCTV) world and the TPV dataset format.
 
-Names are imported lazily (``select2plan.envs.TPVScene`` loads ``tpv_synth`` on first use), so
+Names are imported lazily (``select2plan.envs.TPVScene`` loads ``tpv.scene`` on first use), so
 that adapters with heavy optional dependencies can live next to them without slowing imports.
 """
 
@@ -9,40 +9,43 @@ from __future__ import annotations
 from select2plan._lazy import lazy_attributes
 
 _LAZY = {
-    # synthetic world
-    "ROBOT_MARKER_DICT": "tpv_synth",
-    "ROBOT_MARKER_ID": "tpv_synth",
-    "Cuboid": "tpv_synth",
-    "Materials": "tpv_synth",
-    "apply_homography": "tpv_synth",
-    "sample_frame": "tpv_synth",
-    "GoalState": "tpv_synth",
-    "GroundTruth": "tpv_synth",
-    "Obstacle": "tpv_synth",
-    "PinholeCamera": "tpv_synth",
-    "RobotPose": "tpv_synth",
-    "RobotState": "tpv_synth",
-    "TPVFrame": "tpv_synth",
-    "TPVScene": "tpv_synth",
-    "generate_frames": "tpv_synth",
-    "generate_scene": "tpv_synth",
-    "generate_scenes": "tpv_synth",
-    "plan_keypoint_path": "tpv_synth",
+    # synthetic world (envs/tpv/); RobotPose is the deprecated name of FloorPose (metres)
+    "ROBOT_MARKER_DICT": "tpv.raster",
+    "ROBOT_MARKER_ID": "tpv.raster",
+    "Cuboid": "tpv.scene",
+    "Materials": "tpv.raster",
+    "apply_homography": "tpv.camera",
+    "sample_frame": "tpv.generate",
+    "FloorPose": "tpv.state",
+    "GoalState": "tpv.state",
+    "GroundTruth": "tpv.groundtruth",
+    "Obstacle": "tpv.scene",
+    "PinholeCamera": "tpv.camera",
+    "RobotPose": "tpv.state",
+    "RobotState": "tpv.state",
+    "TPVFrame": "tpv.frame",
+    "TPVScene": "tpv.scene",
+    "generate_frames": "tpv.generate",
+    "generate_scene": "tpv.generate",
+    "generate_scenes": "tpv.generate",
+    "plan_keypoint_path": "tpv.groundtruth",
     # first person
-    "AgentState": "fpv_base",
-    "EpisodeSpec": "fpv_base",
-    "FPVEnvironment": "fpv_base",
-    "ObjectInfo": "fpv_base",
-    "Observation": "fpv_base",
-    "OfflineFPVEnv": "fpv_offline",
-    "AI2ThorEnv": "ai2thor_env",
-    # closed loop
-    "ClosedLoopRun": "tpv_closed_loop",
-    "PlanStep": "tpv_closed_loop",
-    "draw_closed_loop": "tpv_closed_loop",
-    "oracle_planner": "tpv_closed_loop",
-    "run_closed_loop": "tpv_closed_loop",
-    # dataset format
+    "AgentState": "fpv.base",
+    "CommandSet": "fpv.commands",
+    "EpisodeSpec": "fpv.base",
+    "FPVEnvError": "fpv.base",
+    "FPVEnvironment": "fpv.base",
+    "ObjectInfo": "fpv.base",
+    "Observation": "fpv.base",
+    "OfflineFPVEnv": "fpv.offline",
+    "AI2ThorEnv": "fpv.ai2thor",
+    # closed loop (oracle_planner is deprecated: planners.oracles.OracleTPVPlanner)
+    "ClosedLoopRun": "tpv.closed_loop",
+    "PlanStep": "tpv.closed_loop",
+    "draw_closed_loop": "tpv.closed_loop",
+    "oracle_planner": "tpv.closed_loop",
+    "run_closed_loop": "tpv.closed_loop",
+    # dataset format (moved to select2plan.datasets.tpv; re-exported by envs/tpv_dataset.py)
     "FORMAT_NAME": "tpv_dataset",
     "FORMAT_VERSION": "tpv_dataset",
     "KeypointParams": "tpv_dataset",

@@ -1,7 +1,8 @@
 """Perception for the TPV setting: where the robot is, where the floor is, where the goal is.
 
 - robot position: :class:`ArucoLocator` (OpenCV, no weights: the offline default) or
-  :class:`YoloLocator` (ultralytics, weights by path), both returning a :class:`RobotPose`;
+  :class:`YoloLocator` (ultralytics, weights by path), both returning a
+  :class:`RobotDetection` (pixels; ``RobotPose`` is its deprecated old name);
 - floor mask (True = floor): :func:`floor_mask_from_file`, :func:`grabcut_floor_mask` seeded by
   the robot, or :class:`SamFloorMask` (Segment Anything, computed once per camera and cached);
 - goal: :func:`draw_goal` and :func:`detect_red_goal` for the paper's red circle.
@@ -15,6 +16,7 @@ from select2plan.perception._common import (
     GoalNotFound,
     MaskFileNotFound,
     PerceptionError,
+    RobotDetection,
     RobotLocator,
     RobotNotFound,
     RobotPose,
@@ -37,6 +39,7 @@ __all__ = [
     "MaskFileNotFound",
     "PerceptionError",
     "RobotLocator",
+    "RobotDetection",
     "RobotNotFound",
     "RobotPose",
     "SamFloorMask",

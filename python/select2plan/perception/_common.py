@@ -1,8 +1,7 @@
-"""Shared pieces of the perception component: the pose result, its errors, lazy imports."""
+"""Shared pieces of the perception component: the detection result, its errors, lazy imports."""
 
 from __future__ import annotations
 
-import importlib
 import math
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
@@ -10,11 +9,13 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 import numpy.typing as npt
 
-from select2plan._lazy import require  # noqa: F401  (re-exported for the back-ends)
+from select2plan._deps import cv2_module, require  # noqa: F401  (re-exported for the back-ends)
+from select2plan.errors import InputError
 
 
-class PerceptionError(ValueError):
-    """Base class of the perception errors (a ValueError, like every error of the package)."""
+class PerceptionError(InputError):
+    """Base class of the perception errors: an :class:`~select2plan.errors.InputError` (so a
+    ``ValueError``): the image or mask given does not show what was looked for."""
 
 
 class RobotNotFound(PerceptionError):
@@ -34,7 +35,7 @@ class GoalNotFound(PerceptionError):
 
 
 @dataclass(frozen=True)
-class RobotPose:
+class RobotDetection:
     """Where the robot is in one image, in pixels (x = column, y = row).
 
     ``heading`` is in radians in the image frame, ``atan2(dy, dx)`` with y pointing down (so
@@ -54,21 +55,16 @@ class RobotPose:
         return (self.x, self.y)
 
 
+RobotPose = RobotDetection
+"""Deprecated alias of :class:`RobotDetection` (a pixel detection; the synthetic world's metric
+pose is :class:`select2plan.envs.FloorPose`)."""
+
+
 @runtime_checkable
 class RobotLocator(Protocol):
     """Anything that finds the robot in a BGR frame (ArUco, YOLO, a user's own tracker)."""
 
-    def locate(self, image_bgr: npt.NDArray[np.uint8]) -> RobotPose: ...
-
-
-def cv2_module() -> Any:
-    """OpenCV (a core dependency, imported lazily so ``import select2plan`` stays light)."""
-    try:
-        return importlib.import_module("cv2")
-    except ImportError as e:
-        raise ImportError(
-            f"OpenCV could not be imported ({e}); install it with: "
-            "pip install opencv-python-headless") from e
+    def locate(self, image_bgr: npt.NDArray[np.uint8]) -> RobotDetection: ...
 
 
 def as_bgr_image(image: Any, name: str = "image_bgr") -> npt.NDArray[np.uint8]:

@@ -15,7 +15,12 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from select2plan.perception._common import RobotNotFound, RobotPose, as_bgr_image, cv2_module
+from select2plan.perception._common import (
+    RobotDetection,
+    RobotNotFound,
+    as_bgr_image,
+    cv2_module,
+)
 
 
 def marker_pose(corners: npt.ArrayLike) -> tuple[float, float, float]:
@@ -78,7 +83,7 @@ class ArucoLocator:
         return [(int(i), np.asarray(c, np.float32).reshape(4, 2))
                 for i, c in zip(np.asarray(ids).reshape(-1).tolist(), corners, strict=True)]
 
-    def locate(self, image_bgr: npt.NDArray[np.uint8]) -> RobotPose:
+    def locate(self, image_bgr: npt.NDArray[np.uint8]) -> RobotDetection:
         """The robot pose (marker centre, marker "up" = heading); RobotNotFound when absent."""
         found = self.detect(image_bgr)
         if self.marker_id is not None:
@@ -98,7 +103,7 @@ class ArucoLocator:
 
         _, corners = max(found, key=lambda m: area(m[1]))
         x, y, heading = marker_pose(corners)
-        return RobotPose(x=x, y=y, heading=heading, confidence=1.0, source="aruco")
+        return RobotDetection(x=x, y=y, heading=heading, confidence=1.0, source="aruco")
 
     def __repr__(self) -> str:
         return f"ArucoLocator(dictionary={self.dictionary!r}, marker_id={self.marker_id!r})"

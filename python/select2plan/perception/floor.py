@@ -32,7 +32,7 @@ def check_floor_mask(mask: npt.ArrayLike, shape: tuple[int, int] | None = None,
     """``mask`` as a 2-D bool array (non-zero = floor); FloorMaskError if wrong shape or empty."""
     m = np.asarray(mask)
     if m.ndim == 3 and m.shape[2] in (1, 3, 4):
-        m = m[:, :, :3].any(axis=2) if m.shape[2] > 1 else m[:, :, 0]
+        m = np.asarray(m[:, :, :3].any(axis=2) if m.shape[2] > 1 else m[:, :, 0])
     if m.ndim != 2:
         raise FloorMaskError(f"{name}: expected a 2-D mask, got shape {m.shape}")
     if m.dtype.kind not in "biuf":

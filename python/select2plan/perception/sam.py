@@ -98,8 +98,8 @@ class SamFloorMask:
     def _get_predictor(self) -> Any:
         if self._predictor is not None:
             return self._predictor
-        torch = require("torch", "sam")
-        sa = require("segment_anything", "sam")
+        torch = require("torch", "the Segment Anything floor mask")
+        sa = require("segment_anything", "the Segment Anything floor mask")
         if self._model is None:
             build = self._builder or sa.sam_model_registry[self.model_type]
             self._model = build(checkpoint=str(self.checkpoint))

@@ -1,7 +1,7 @@
 """Robot localisation with a YOLO detector (ultralytics), weights loaded from a local path only.
 
 The paper finds the robot with a YOLO model and writes "0" there. A detector gives a box, not a
-heading, so :class:`RobotPose.heading` is ``None``. For a robot on the floor the bottom-centre
+heading, so :class:`RobotDetection.heading` is ``None``. For a robot on the floor the bottom-centre
 of its box is the floor contact point (``anchor="bottom"``, the default); ``"center"`` gives the
 box centre.
 """
@@ -16,7 +16,12 @@ from typing import Any, Literal
 import numpy as np
 import numpy.typing as npt
 
-from select2plan.perception._common import RobotNotFound, RobotPose, as_bgr_image, require
+from select2plan.perception._common import (
+    RobotDetection,
+    RobotNotFound,
+    as_bgr_image,
+    require,
+)
 
 Anchor = Literal["bottom", "center"]
 
@@ -35,7 +40,7 @@ def pose_from_boxes(
     conf: float = 0.0,
     anchor: Anchor = "bottom",
     source: str = "yolo",
-) -> RobotPose:
+) -> RobotDetection:
     """The robot pose from detector output: the highest-confidence box of ``class_id``.
 
     ``boxes_xyxy`` is [N, 4] (x0, y0, x1, y1 pixels), ``confidences`` [N], ``classes`` [N]
@@ -75,7 +80,7 @@ def pose_from_boxes(
     x0, y0, x1, y1 = b[best]
     x = (x0 + x1) / 2.0
     y = max(y0, y1) if anchor == "bottom" else (y0 + y1) / 2.0
-    return RobotPose(x=float(x), y=float(y), heading=None, confidence=float(c[best]),
+    return RobotDetection(x=float(x), y=float(y), heading=None, confidence=float(c[best]),
                      source=source)
 
 
@@ -83,7 +88,7 @@ def _import_ultralytics() -> Any:
     """ultralytics with its network features off unless the user said otherwise."""
     os.environ.setdefault("YOLO_OFFLINE", "true")
     os.environ.setdefault("YOLO_AUTOINSTALL", "false")
-    return require("ultralytics", "yolo")
+    return require("ultralytics", "the YOLO robot locator")
 
 
 class YoloLocator:
@@ -158,7 +163,7 @@ class YoloLocator:
                 boxes.conf.cpu().numpy().astype(np.float32),
                 boxes.cls.cpu().numpy().astype(np.int64))
 
-    def locate(self, image_bgr: npt.NDArray[np.uint8]) -> RobotPose:
+    def locate(self, image_bgr: npt.NDArray[np.uint8]) -> RobotDetection:
         """The best robot box as a pose (heading None); RobotNotFound when nothing is detected."""
         xyxy, conf, cls = self.detect(image_bgr)
         return pose_from_boxes(xyxy, conf, cls, class_id=self.class_id, conf=self.conf,

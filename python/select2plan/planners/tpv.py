@@ -8,91 +8,34 @@ validated :class:`Plan` (labels, pixel path, dangerous labels, explanation, usag
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import time
-from collections.abc import Sequence
-from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
 
-from select2plan._geometry import Keypoints, shortest_paths
-from select2plan.vlm.base import Conversation, Usage, VLMClient, VLMError
+from select2plan.keypoints import KeypointParams, Keypoints, shortest_paths
+from select2plan.planners.base import Plan, TPVInput, transcript_json
+from select2plan.prompts.tpv import PromptTemplates
+from select2plan.vlm.base import VLMClient, VLMError
+
+if TYPE_CHECKING:
+    from select2plan.memory.retriever import Retriever
+
+KeypointSettings = KeypointParams
+"""Deprecated alias: the planners' keypoint layout is :class:`select2plan.keypoints.KeypointParams`
+(default :meth:`~select2plan.keypoints.KeypointParams.default`: rings 45 px apart, 6 px
+clearance). Note ``ring_spacing`` has no default there (it had one here)."""
+
+__all__ = ["GeometricPlanner", "KeypointSettings", "Plan", "TPVInput", "TPVPlanner",
+           "transcript_json"]
 
 
-@dataclass(frozen=True)
-class TPVInput:
-    """One frame to plan for: BGR image, robot pixel (x, y), goal (x, y, radius) in pixels,
-    floor mask (True = floor). ``room`` / ``episode`` / ``uid`` feed the retrieval scenarios."""
-
-    image: npt.NDArray[np.uint8]
-    robot_xy: tuple[float, float]
-    goal: tuple[float, float, float]
-    floor_mask: npt.NDArray[np.bool_]
-    room: str | None = None
-    episode: str | None = None
-    uid: str | None = None
-
-
-@dataclass
-class Plan:
-    """A plan: keypoint labels to drive through (0 = the robot, not included) and their pixel
-    path from the robot; the labels judged dangerous; why; cost; what was retrieved; the
-    transcript of the exchange (images replaced by their sha256)."""
-
-    labels: list[int]
-    pixel_path: npt.NDArray[np.float32]
-    dangerous: list[int]
-    explanation: str
-    planner: str
-    keypoints: Keypoints
-    usage: Usage = field(default_factory=Usage)
-    latency_s: float = 0.0
-    retrieved: list[dict[str, Any]] = field(default_factory=list)
-    transcript: dict[str, Any] | None = None
-    annotated: npt.NDArray[np.uint8] | None = None
-    error: str | None = None
-
-    @property
-    def ok(self) -> bool:
-        return self.error is None and bool(self.labels)
-
-    def to_json(self) -> dict[str, Any]:
-        return {"planner": self.planner, "labels": self.labels,
-                "pixel_path": np.round(self.pixel_path.astype(np.float64), 2).tolist(),
-                "dangerous": self.dangerous, "explanation": self.explanation,
-                "usage": self.usage.to_json(), "latency_s": round(self.latency_s, 4),
-                "retrieved": self.retrieved, "error": self.error}
-
-
-@dataclass(frozen=True)
-class KeypointSettings:
-    """How the planners lay keypoints (pixels): the paper-like default for 640x480 frames."""
-
-    ring_spacing: float = 45.0
-    point_spacing: float | None = None
-    clearance: float = 6.0
-    max_radius: float | None = None
-
-    def keypoints(self, inp: TPVInput) -> Keypoints:
-        from select2plan._geometry import concentric_keypoints
-
-        return concentric_keypoints(inp.floor_mask, inp.robot_xy,
-                                    ring_spacing=self.ring_spacing,
-                                    point_spacing=self.point_spacing,
-                                    max_radius=self.max_radius, clearance=self.clearance)
-
-
-def transcript_json(conv: Conversation, reply_text: str | None) -> dict[str, Any]:
-    """The exchange as JSON, images as their sha256 (the cache key's view of them)."""
-    return {"system": conv.system,
-            "turns": [{"role": t.role, "text": t.text,
-                       "images": [hashlib.sha256(i.data).hexdigest() for i in t.images]}
-                      for t in conv.turns],
-            "response_schema": dict(conv.response_schema), "reply": reply_text}
+def _keypoints_of(settings: KeypointParams, inp: TPVInput) -> Keypoints:
+    """The keypoints a planner lays on a frame that came without them."""
+    return settings.compute(inp.floor_mask, inp.robot_xy)
 
 
 class GeometricPlanner:
@@ -107,20 +50,21 @@ class GeometricPlanner:
 
     name = "geometric-fallback"
 
-    def __init__(self, *, keypoints: KeypointSettings | None = None, danger_px: float = 14.0,
+    def __init__(self, *, keypoints: KeypointParams | None = None, danger_px: float = 14.0,
                  neighbour: float = 1.6, horizon: int = 4) -> None:
         if not (danger_px >= 0 and neighbour > 0 and horizon >= 1):
             raise ValueError("danger_px >= 0, neighbour > 0 and horizon >= 1 are required")
-        self.settings = keypoints or KeypointSettings()
+        self.settings = keypoints or KeypointParams.default()
         self.danger_px = danger_px
         self.neighbour = neighbour
         self.horizon = horizon
 
     def plan(self, inp: TPVInput, keypoints: Keypoints | None = None) -> Plan:
+        """The shortest safe keypoint path toward the goal (an error when none gets nearer)."""
         from select2plan import floor_clearance
 
         t0 = time.perf_counter()
-        kp = keypoints if keypoints is not None else self.settings.keypoints(inp)
+        kp = keypoints if keypoints is not None else _keypoints_of(self.settings, inp)
         edt = floor_clearance(inp.floor_mask)
         h, w = edt.shape
 
@@ -181,7 +125,8 @@ class GeometricPlanner:
 class TPVPlanner:
     """Select2Plan in the third-person setting: retrieve, inject history, ask the VLM.
 
-    ``sampler`` (a :class:`select2plan.memory.Sampler`, or None for zero-shot) supplies the
+    ``sampler`` (a :class:`~select2plan.memory.retriever.Retriever`: the store's
+    :class:`~select2plan.memory.Sampler` or a Qdrant one; None for zero-shot) supplies the
     in-context examples; each needs an annotated image and a recorded answer. A VLM failure
     (bad answers after the repair turns, HTTP errors after the retries, timeouts) is returned
     as a failed :class:`Plan` with ``error`` set and no labels, never as a silent default.
@@ -189,18 +134,17 @@ class TPVPlanner:
 
     name = "select2plan"
 
-    def __init__(self, vlm: VLMClient, sampler: Any = None, *, templates: Any = None,
-                 keypoints: KeypointSettings | None = None, horizon: int = 4,
+    def __init__(self, vlm: VLMClient, sampler: Retriever | None = None, *,
+                 templates: PromptTemplates | None = None,
+                 keypoints: KeypointParams | None = None, horizon: int = 4,
                  scenario: str = "all", crop: bool = False,
                  goal_description: str = "the red circle on the floor") -> None:
-        from select2plan.prompts import PromptTemplates
-
         if horizon < 1:
             raise ValueError(f"horizon: must be at least 1, got {horizon}")
         self.vlm = vlm
         self.sampler = sampler
         self.templates = templates or PromptTemplates.load()
-        self.settings = keypoints or KeypointSettings()
+        self.settings = keypoints or KeypointParams.default()
         self.horizon = horizon
         self.scenario = scenario
         self.crop = crop
@@ -215,25 +159,25 @@ class TPVPlanner:
             return [], []
         q = QueryContext(uid=inp.uid, room=inp.room, episode=inp.episode, setting="tpv")
         picks = self.sampler.sample(inp.image, scenario=self.scenario, query=q)
-        mem = self.sampler.memory
         out, info = [], []
         for p in picks:
             r = p.record
             if r.answer is None:
                 continue  # an unlabelled experience cannot be an example
             ref = r.annotated_image or r.image
-            out.append(Example(image=encode_png(mem.image(ref)), answer=r.answer, room=r.room,
-                               source=r.source))
+            out.append(Example(image=encode_png(self.sampler.image(ref)), answer=r.answer,
+                               room=r.room, source=r.source))
             info.append({"uid": r.uid, "row": p.row, "score": round(p.score, 6),
                          "room": r.room, "source": r.source, "image": ref})
         return out, info
 
     def plan(self, inp: TPVInput, keypoints: Keypoints | None = None) -> Plan:
+        """Annotate, retrieve, ask the VLM; a failed plan (``error`` set) on a VLM failure."""
         from select2plan.annotate import annotate_tpv
         from select2plan.prompts import build_tpv_conversation, encode_png, tpv_answer_validator
 
         t0 = time.perf_counter()
-        kp = keypoints if keypoints is not None else self.settings.keypoints(inp)
+        kp = keypoints if keypoints is not None else _keypoints_of(self.settings, inp)
         ann = annotate_tpv(inp.image, kp, goal=inp.goal, crop=self.crop)
         examples, info = self.examples(inp)
         conv = build_tpv_conversation(encode_png(ann.image), kp.labels.tolist(), examples,
@@ -260,11 +204,3 @@ class TPVPlanner:
         base.transcript["reply_json"] = json.loads(json.dumps(data))
         base.latency_s = time.perf_counter() - t0
         return base
-
-
-def plan_labels(planner: Any, frame: Any) -> Sequence[int]:
-    """Adapter for :func:`select2plan.envs.run_closed_loop`: plan a synthetic frame."""
-    inp = TPVInput(image=frame.image, robot_xy=(frame.robot.x, frame.robot.y),
-                   goal=(frame.goal.x, frame.goal.y, frame.goal.radius),
-                   floor_mask=frame.floor_mask, room=frame.room)
-    return planner.plan(inp, keypoints=frame.keypoints).labels

@@ -1,0 +1,273 @@
+"""Closed loop in the synthetic TPV world: plan, track, re-plan, detect collisions.
+
+Each cycle renders the CCTV frame at the robot's pose, lays the keypoints around it, asks a
+planner (any :class:`~select2plan.planners.base.TPVPlannerProtocol`; by default the world's
+ground truth, :class:`~select2plan.planners.oracles.OracleTPVPlanner`) for a label sequence,
+maps the labels to floor metres and drives a unicycle (or a differential drive) along them with
+the Rust :class:`select2plan.PathTracker`. As in the paper, the robot re-plans once
+``replan_after`` (1-2) points are tracked. A collision is the robot's disc touching a wall or an
+obstacle footprint.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from select2plan import DifferentialDrive, PathTracker, Unicycle
+from select2plan._deps import cv2_module
+from select2plan.envs.tpv.frame import TPVFrame
+from select2plan.envs.tpv.scene import TPVScene
+from select2plan.envs.tpv.state import FloorPose
+from select2plan.keypoints import KeypointParams
+from select2plan.planners.base import TPVInput, TPVPlannerProtocol
+from select2plan.planners.oracles.tpv import OracleTPVPlanner
+
+
+def oracle_planner(horizon: int = 4) -> Callable[[TPVFrame], Sequence[int]]:
+    """Deprecated: a frame -> labels callable over a frame's own ground truth. The closed loop
+    now takes a planner: use :class:`~select2plan.planners.oracles.OracleTPVPlanner`."""
+    warnings.warn("oracle_planner is deprecated: run_closed_loop takes a planner; use "
+                  "select2plan.planners.oracles.OracleTPVPlanner(scene, horizon=...)",
+                  DeprecationWarning, stacklevel=2)
+    if horizon < 1:
+        raise ValueError(f"horizon: must be at least 1, got {horizon}")
+
+    def plan(frame: TPVFrame) -> Sequence[int]:
+        gt = frame.ground_truth
+        if gt is None or frame.goal is None or not gt.labels:
+            return ()
+        robot_to_goal = math.hypot(frame.robot.floor.x - frame.goal.floor_x,
+                                   frame.robot.floor.y - frame.goal.floor_y)
+        if gt.goal_distance >= robot_to_goal:
+            return ()
+        return tuple(gt.labels[:horizon])
+
+    return plan
+
+
+def frame_input(frame: TPVFrame) -> TPVInput:
+    """What a planner sees of a synthetic frame: image, robot and goal pixels, floor mask."""
+    if frame.goal is None:
+        raise ValueError("frame: has no goal to plan for")
+    return TPVInput(image=frame.image, robot_xy=(frame.robot.x, frame.robot.y),
+                    goal=(frame.goal.x, frame.goal.y, frame.goal.radius),
+                    floor_mask=frame.floor_mask, room=frame.room, episode=frame.episode,
+                    uid=frame.frame_id)
+
+
+@dataclass
+class PlanStep:
+    """One planning cycle: where it started, the labels chosen and their floor waypoints."""
+
+    step: int
+    pose: tuple[float, float, float]
+    labels: tuple[int, ...]
+    waypoints_floor: npt.NDArray[np.float64]
+    waypoints_image: npt.NDArray[np.float64]
+    frame: TPVFrame | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        return {"step": self.step, "pose": [round(v, 5) for v in self.pose],
+                "labels": list(self.labels),
+                "waypoints_floor": np.round(self.waypoints_floor, 4).tolist(),
+                "waypoints_image": np.round(self.waypoints_image, 2).tolist()}
+
+
+@dataclass
+class ClosedLoopRun:
+    """The outcome of :func:`run_closed_loop`. ``poses`` are floor (x, y, theta) per step."""
+
+    poses: npt.NDArray[np.float64]
+    plans: list[PlanStep] = field(default_factory=list)
+    dt: float = 0.05
+    collided: bool = False
+    collision_step: int | None = None
+    reached: bool = False
+    stop_reason: str = ""
+    goal_floor: tuple[float, float] = (0.0, 0.0)
+    goal_distance: float = math.inf
+
+    @property
+    def time_s(self) -> float:
+        """Simulated seconds driven."""
+        return (len(self.poses) - 1) * self.dt
+
+    @property
+    def path_length(self) -> float:
+        """Floor metres driven."""
+        return float(np.hypot(*np.diff(self.poses[:, :2], axis=0).T).sum())
+
+    def to_json(self) -> dict[str, Any]:
+        return {"reached": self.reached, "collided": self.collided,
+                "collision_step": self.collision_step, "stop_reason": self.stop_reason,
+                "goal_floor": list(self.goal_floor), "goal_distance": round(self.goal_distance, 4),
+                "time_s": round(self.time_s, 3), "path_length": round(self.path_length, 4),
+                "dt": self.dt, "steps": len(self.poses) - 1,
+                "plans": [p.to_json() for p in self.plans],
+                "poses": np.round(self.poses, 4).tolist()}
+
+
+def run_closed_loop(
+    scene: TPVScene,
+    start: FloorPose | Sequence[float],
+    goal_floor: Sequence[float],
+    planner: TPVPlannerProtocol | None = None,
+    *,
+    replan_after: int = 2,
+    dt: float = 0.05,
+    max_time: float = 120.0,
+    max_plans: int = 60,
+    goal_tolerance: float | None = None,
+    params: KeypointParams | None = None,
+    wheel_base: float | None = None,
+    max_wheel_speed: float | None = None,
+    keep_frames: bool = True,
+    tracker: dict[str, float] | None = None,
+) -> ClosedLoopRun:
+    """Drive the robot from ``start`` toward ``goal_floor`` (metres), re-planning with
+    ``planner`` every ``replan_after`` tracked points.
+
+    ``planner`` is any TPV planner (``plan(inp, keypoints)``), given each rendered frame with
+    its keypoints (laid with ``params``); by default the world's ground truth
+    (:class:`~select2plan.planners.oracles.OracleTPVPlanner`). Stops at the goal (within
+    ``goal_tolerance``, default the goal circle's radius plus the robot's), on a collision,
+    when the planner returns no labels, or after ``max_time`` / ``max_plans``. ``tracker``
+    overrides PathTracker gains (floor metres and seconds).
+    """
+    if replan_after < 1:
+        raise ValueError(f"replan_after: must be at least 1, got {replan_after}")
+    if not (math.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt: must be > 0, got {dt}")
+    if not (math.isfinite(max_time) and max_time > 0):
+        raise ValueError(f"max_time: must be > 0, got {max_time}")
+    goal = (float(goal_floor[0]), float(goal_floor[1]))
+    if not all(math.isfinite(v) for v in goal):
+        raise ValueError(f"goal_floor: must be finite, got {goal_floor}")
+    pose = start if isinstance(start, FloorPose) else FloorPose(*(float(v) for v in start))
+    if not all(math.isfinite(v) for v in (pose.x, pose.y, pose.theta)):
+        raise ValueError(f"start: must be finite, got {pose}")
+    if not scene.is_collision_free((pose.x, pose.y)):
+        raise ValueError(f"start: the robot at ({pose.x:.3f}, {pose.y:.3f}) already touches "
+                         "an obstacle or a wall")
+    if planner is None:
+        planner = OracleTPVPlanner(scene, params=params)
+    elif not isinstance(planner, TPVPlannerProtocol):
+        raise TypeError(f"planner: expected a TPV planner (name, plan(inp, keypoints)), got "
+                        f"{type(planner).__name__}; wrap a label function in a class, or use "
+                        "select2plan.planners.oracles.OracleTPVPlanner")
+    tol = scene.goal_radius + scene.robot_radius if goal_tolerance is None else goal_tolerance
+    if wheel_base is not None or max_wheel_speed is not None:
+        if wheel_base is None or max_wheel_speed is None:
+            raise ValueError("wheel_base: give both wheel_base and max_wheel_speed, or neither")
+        body: Unicycle | DifferentialDrive = DifferentialDrive(
+            pose.x, pose.y, pose.theta, wheel_base=wheel_base, max_wheel_speed=max_wheel_speed)
+    else:
+        body = Unicycle(pose.x, pose.y, pose.theta)
+
+    poses = [body.pose]
+    run = ClosedLoopRun(poses=np.zeros((0, 3)), dt=dt, goal_floor=goal)
+    max_steps = int(math.ceil(max_time / dt))
+    step = 0
+
+    def at_goal() -> bool:
+        return math.hypot(body.x - goal[0], body.y - goal[1]) <= tol
+
+    while True:
+        if at_goal():
+            run.reached, run.stop_reason = True, "reached the goal"
+            break
+        if len(run.plans) >= max_plans:
+            run.stop_reason = f"gave up after {max_plans} plans"
+            break
+        if step >= max_steps:
+            run.stop_reason = f"gave up after {max_time:g} s"
+            break
+        x, y, th = body.pose
+        frame = scene.ground_truth(scene.render(FloorPose(x, y, th), goal_floor=goal,
+                                                noise_seed=len(run.plans)), params)
+        assert frame.keypoints is not None
+        labels = tuple(int(v) for v in planner.plan(frame_input(frame),
+                                                    keypoints=frame.keypoints).labels)
+        if not labels:
+            run.stop_reason = "the planner returned no labels"
+            break
+        frame.keypoints.validate_labels(labels)
+        wp_img = frame.keypoints.path(labels, include_robot=False).astype(np.float64)
+        wp_floor = scene.to_floor(wp_img)
+        run.plans.append(PlanStep(step=step, pose=(x, y, th), labels=labels,
+                                  waypoints_floor=wp_floor, waypoints_image=wp_img,
+                                  frame=frame if keep_frames else None))
+        tr = PathTracker(wp_floor, **(tracker or {}))
+        need = min(replan_after, len(labels))
+        while step < max_steps:
+            v, w = tr.step(body.x, body.y, body.theta, dt)
+            if tr.done or tr.waypoints_reached >= need or at_goal():
+                break
+            body.step(v, w, dt)
+            poses.append(body.pose)
+            step += 1
+            if not scene.is_collision_free((body.x, body.y)):
+                run.collided, run.collision_step = True, step
+                break
+        if run.collided:
+            run.stop_reason = "collision"
+            break
+    run.poses = np.asarray(poses, dtype=np.float64)
+    run.goal_distance = math.hypot(body.x - goal[0], body.y - goal[1])
+    return run
+
+
+def draw_closed_loop(scene: TPVScene, run: ClosedLoopRun) -> npt.NDArray[np.uint8]:
+    """A picture of the run: left, the first frame with its keypoints, the first chosen path
+    (green) and the driven trajectory (blue); right, the last frame with every plan (light
+    green) and the trajectory; a red cross marks a collision."""
+    from select2plan.annotate import annotate_tpv
+
+    cv2 = cv2_module()
+
+    if not run.plans or run.plans[0].frame is None:
+        raise ValueError("run: has no kept frames (run with keep_frames=True)")
+    traj = scene.to_image(run.poses[:, :2])
+
+    def panel(plan: PlanStep, plans: Sequence[PlanStep], title: str) -> npt.NDArray[np.uint8]:
+        frame = plan.frame
+        assert frame is not None and frame.keypoints is not None and frame.goal is not None
+        ann = annotate_tpv(frame.image, frame.keypoints,
+                           goal=(frame.goal.x, frame.goal.y, frame.goal.radius))
+        img = ann.image.copy()
+        thick = max(2, img.shape[1] // 320)
+        for p in plans:
+            pts = np.vstack([scene.to_image(np.array(p.pose[:2])[None]), p.waypoints_image])
+            color = (60, 200, 60) if p is plan else (150, 230, 150)
+            cv2.polylines(img, [np.round(pts).astype(np.int32)], False, color, thick,
+                          cv2.LINE_AA)
+        cv2.polylines(img, [np.round(traj).astype(np.int32)], False, (230, 120, 20), thick,
+                      cv2.LINE_AA)
+        if run.collided and run.collision_step is not None:
+            cx, cy = np.round(traj[run.collision_step]).astype(int)
+            s = 4 * thick
+            cv2.line(img, (cx - s, cy - s), (cx + s, cy + s), (0, 0, 255), thick + 1)
+            cv2.line(img, (cx - s, cy + s), (cx + s, cy - s), (0, 0, 255), thick + 1)
+        cv2.rectangle(img, (0, 0), (img.shape[1], 26), (0, 0, 0), -1)
+        cv2.putText(img, title, (8, 19), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (255, 255, 255), 1,
+                    cv2.LINE_AA)
+        return img
+
+    status = ("reached" if run.reached else "collision" if run.collided else run.stop_reason)
+    left = panel(run.plans[0], [run.plans[0]],
+                 f"first plan {list(run.plans[0].labels)}  (green) / driven (blue)")
+    last = next(p for p in reversed(run.plans) if p.frame is not None)
+    right = panel(last, run.plans, f"{len(run.plans)} plans, {run.time_s:.1f} s, "
+                  f"{run.path_length:.2f} m: {status}")
+    return np.hstack([left, np.full((left.shape[0], 6, 3), 255, np.uint8), right])
+
+
+__all__ = ["ClosedLoopRun", "PlanStep", "draw_closed_loop", "frame_input", "oracle_planner",
+           "run_closed_loop"]

@@ -1,0 +1,128 @@
+"""The planner seams: what a planner takes and returns, and the two protocols every planner
+implements.
+
+- TPV (third person): a :class:`TPVPlannerProtocol` maps a :class:`TPVInput` (frame, robot,
+  goal, floor mask; optionally the frame's keypoints) to a :class:`Plan` (keypoint labels and
+  their pixel path). Select2Plan (:class:`~select2plan.planners.tpv.TPVPlanner`), the geometric
+  fallback and the synthetic world's oracle all implement it, and the closed loop
+  (:func:`select2plan.envs.run_closed_loop`) and the TPV evaluation take any of them.
+- FPV (first person): an :class:`FPVPolicy` maps an observation, the target and the episodic
+  memory to a :class:`Decision` (one command number).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+import numpy.typing as npt
+
+from select2plan.envs.fpv.base import Observation
+from select2plan.keypoints import Keypoints
+from select2plan.memory.episodic import EpisodicMemory
+from select2plan.vlm.base import Conversation, Usage
+
+
+@dataclass(frozen=True)
+class TPVInput:
+    """One frame to plan for: BGR image, robot pixel (x, y), goal (x, y, radius) in pixels,
+    floor mask (True = floor). ``room`` / ``episode`` / ``uid`` feed the retrieval scenarios."""
+
+    image: npt.NDArray[np.uint8]
+    robot_xy: tuple[float, float]
+    goal: tuple[float, float, float]
+    floor_mask: npt.NDArray[np.bool_]
+    room: str | None = None
+    episode: str | None = None
+    uid: str | None = None
+
+
+@dataclass
+class Plan:
+    """A plan: keypoint labels to drive through (0 = the robot, not included) and their pixel
+    path from the robot; the labels judged dangerous; why; cost; what was retrieved; the
+    transcript of the exchange (images replaced by their sha256)."""
+
+    labels: list[int]
+    pixel_path: npt.NDArray[np.float32]
+    dangerous: list[int]
+    explanation: str
+    planner: str
+    keypoints: Keypoints
+    usage: Usage = field(default_factory=Usage)
+    latency_s: float = 0.0
+    retrieved: list[dict[str, Any]] = field(default_factory=list)
+    transcript: dict[str, Any] | None = None
+    annotated: npt.NDArray[np.uint8] | None = None
+    error: str | None = None
+
+    @property
+    def ok(self) -> bool:
+        """True when the planner gave labels and no error."""
+        return self.error is None and bool(self.labels)
+
+    def to_json(self) -> dict[str, Any]:
+        """The plan as JSON (labels, path, dangers, explanation, cost, retrieval, error)."""
+        return {"planner": self.planner, "labels": self.labels,
+                "pixel_path": np.round(self.pixel_path.astype(np.float64), 2).tolist(),
+                "dangerous": self.dangerous, "explanation": self.explanation,
+                "usage": self.usage.to_json(), "latency_s": round(self.latency_s, 4),
+                "retrieved": self.retrieved, "error": self.error}
+
+
+@dataclass
+class Decision:
+    """One step's choice: the command (None when the planner failed), the objects it reports
+    (name -> bearing, degrees, positive right), why, and its cost."""
+
+    command: int | None
+    objects: dict[str, float] = field(default_factory=dict)
+    explanation: str = ""
+    next_command: int | None = None
+    usage: Usage = field(default_factory=Usage)
+    latency_s: float = 0.0
+    error: str | None = None
+    transcript: dict[str, Any] | None = None
+
+
+@runtime_checkable
+class TPVPlannerProtocol(Protocol):
+    """A third-person planner: a frame in, keypoint labels out.
+
+    ``keypoints``, when given, are the frame's keypoints (e.g. a dataset's or the synthetic
+    world's); otherwise the planner lays its own. A failure is a :class:`Plan` with ``error``
+    set and no labels, never an exception for a bad answer.
+    """
+
+    name: str
+
+    def plan(self, inp: TPVInput, keypoints: Keypoints | None = None) -> Plan:
+        """Plan one frame."""
+        ...
+
+
+@runtime_checkable
+class FPVPolicy(Protocol):
+    """A first-person policy: the observation at ``step`` of an episode looking for
+    ``target`` (with the episodic memory, None for a policy that needs none) -> a command."""
+
+    name: str
+
+    def decide(self, obs: Observation, target: str, memory: EpisodicMemory | None,
+               step: int) -> Decision:
+        """Choose the next command."""
+        ...
+
+
+def transcript_json(conv: Conversation, reply_text: str | None) -> dict[str, Any]:
+    """The exchange as JSON, images as their sha256 (the cache key's view of them)."""
+    return {"system": conv.system,
+            "turns": [{"role": t.role, "text": t.text,
+                       "images": [hashlib.sha256(i.data).hexdigest() for i in t.images]}
+                      for t in conv.turns],
+            "response_schema": dict(conv.response_schema), "reply": reply_text}
+
+
+__all__ = ["Decision", "FPVPolicy", "Plan", "TPVInput", "TPVPlannerProtocol", "transcript_json"]
