@@ -1,4 +1,5 @@
-"""Packaging contracts: light import, no copy of the memory, the CLI demo."""
+"""Packaging contracts: light import, no copy of the memory, the console script, the
+retrieval demo."""
 
 from __future__ import annotations
 
@@ -62,14 +63,16 @@ def test_mmr_reads_the_memory_in_place():
     assert m["delta_kib"] < 0.05 * m["array_kib"], m
 
 
-def test_retrieval_demo_runs_and_writes_its_outputs(tmp_path):
+def test_retrieval_demo_runs_and_writes_its_outputs(tmp_path, capsys):
+    from select2plan.cli import main
+
     out = tmp_path / "demo"
-    r = subprocess.run([sys.executable, "-m", "select2plan.cli", "retrieval-demo", "--out",
-                        str(out), "--frames", "6000", "--dim", "64"], capture_output=True,
-                       text=True, check=True)
-    first = r.stdout.splitlines()[0]
+    assert main(["retrieval-demo", "--out", str(out), "--frames", "6000", "--dim", "64"]) == 0
+    stdout, stderr = capsys.readouterr()
+    first = stderr.splitlines()[0]
     assert "no VLM" in first, first
     result = json.loads((out / "retrieval.json").read_text())
+    assert json.loads(stdout) == result  # the one JSON document on stdout; prose on stderr
     assert len(result["mmr"]) == 10 and len(result["topk"]) == 10
     # The point of MMR: more distinct episodes than plain top-k.
     assert result["distinct_episodes"]["mmr"] > result["distinct_episodes"]["topk"]
@@ -78,18 +81,37 @@ def test_retrieval_demo_runs_and_writes_its_outputs(tmp_path):
     assert (out / "index.html").exists()
 
 
-def test_cli_reports_bad_arguments(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "select2plan.cli", "retrieval-demo", "--out",
-                        str(tmp_path), "--frames", "500", "--dim", "16", "--lambda", "2"],
-                       capture_output=True, text=True)
-    assert r.returncode == 2
-    assert "--lambda: must be in [0, 1], got 2" in r.stderr
-    r = subprocess.run([sys.executable, "-m", "select2plan.cli", "retrieval-demo", "--frames",
-                        "0"], capture_output=True, text=True)
-    assert r.returncode == 2 and "--frames: must be at least 1" in r.stderr
-    r = subprocess.run([sys.executable, "-m", "select2plan.cli", "demo", "--vlm", "claude"],
-                       capture_output=True, text=True)
-    assert r.returncode == 2 and "--vlm: invalid choice" in r.stderr
+def test_cli_reports_bad_arguments(tmp_path, capsys):
+    import pytest
+
+    from select2plan.cli import main
+
+    for argv, message in [
+        (["retrieval-demo", "--out", str(tmp_path), "--frames", "500", "--dim", "16",
+          "--lambda", "2"], "--lambda: must be in [0, 1], got 2"),
+        (["retrieval-demo", "--frames", "0"], "--frames: must be at least 1"),
+        (["demo", "--vlm", "claude"], "--vlm: invalid choice"),
+    ]:
+        with pytest.raises(SystemExit) as e:
+            main(argv)
+        assert e.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_the_console_script_is_the_cli_package():
+    """`select2plan` (pyproject's [project.scripts]) and `python -m select2plan.cli` both run
+    select2plan.cli:main."""
+    import tomllib
+    from pathlib import Path
+
+    import select2plan.cli
+
+    meta = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())
+    assert meta["project"]["scripts"] == {"select2plan": "select2plan.cli:main"}
+    assert "tqdm" in " ".join(meta["project"]["dependencies"])
+    assert callable(select2plan.cli.main)
+    r = subprocess.run([sys.executable, "-m", "select2plan.cli", "--help"], capture_output=True,
+                       text=True, check=True)
+    assert "Exit codes:" in r.stdout and r.stderr == ""
 
 
 def test_type_stubs_match_the_native_module():

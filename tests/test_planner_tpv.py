@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -113,24 +111,37 @@ def test_geometric_fallback_plans_a_safe_path(frames):
     assert planned >= 2
 
 
-def test_demo_with_the_geometric_fallback(tmp_path):
+# ---- the CLI, in process ------------------------------------------------------------------------
+
+
+def run_cli(capsys, *args: str) -> tuple[int, str, str]:
+    """``select2plan *args`` in this process: (exit code, stdout, stderr)."""
+    from select2plan.cli import main
+
+    capsys.readouterr()  # drop what came before
+    code = main(list(args))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_demo_with_the_geometric_fallback(tmp_path, capsys):
     out = tmp_path / "demo"
-    r = subprocess.run([sys.executable, "-m", "select2plan.cli", "demo", "--out", str(out)],
-                       capture_output=True, text=True, timeout=600)
-    assert r.returncode == 0, r.stderr
-    first = r.stdout.splitlines()[0]
-    assert "GEOMETRIC FALLBACK" in first and "no VLM" in first
-    plan = json.loads(r.stdout.splitlines()[1])
+    code, stdout, stderr = run_cli(capsys, "demo", "--out", str(out))
+    assert code == 0, stderr
+    assert "GEOMETRIC FALLBACK" in stderr.splitlines()[0] and "no VLM" in stderr
+    summary = json.loads(stdout)  # the one JSON document on stdout
+    plan = summary["first_plan"]
     assert plan["planner"] == "geometric-fallback" and plan["labels"]
-    summary = json.loads((out / "run.json").read_text())
+    assert summary == json.loads((out / "run.json").read_text())
     assert summary["closed_loop"]["plans"] and not summary["closed_loop"]["collided"]
     assert summary["memory"]["records"] == 12
     assert "offline-fallback" in summary["memory"]["embedder"]
+    assert "offline fallback" in stderr and "--embedder swin" in stderr
     for name in ("live_annotated.png", "retrieved.png", "run.png", "index.html",
                  "transcript.json"):
         assert (out / name).stat().st_size > 0, name
     assert "geometric fallback" in (out / "index.html").read_text()
-    assert "4/5 closed loop" in r.stderr  # the progress lines
+    assert "[4/5] closed loop" in stderr  # the stage lines
 
 
 # ---- the demo with a VLM: real SDK clients against a loopback stub ----------------------------
@@ -141,11 +152,13 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer  # noqa: E40
 
 class VLMStub:
     """A Gemini / OpenAI-compatible server on 127.0.0.1 that answers with label 1 (drawn in
-    every frame with keypoints) unless told to answer malformed text."""
+    every frame with keypoints) unless told to answer malformed text, or to fail every request
+    with an HTTP ``status`` (e.g. 401, 500)."""
 
-    def __init__(self, malformed: int = 0) -> None:
+    def __init__(self, malformed: int = 0, status: int = 200) -> None:
         self.requests: list[tuple[str, dict]] = []
         self.malformed = malformed  # how many answers to botch (-1: all)
+        self.status = status
         stub = self
 
         class Handler(BaseHTTPRequestHandler):
@@ -155,6 +168,15 @@ class VLMStub:
             def do_POST(self):
                 body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
                 stub.requests.append((self.path, body))
+                if stub.status != 200:
+                    err = json.dumps({"error": {"message": f"stub: HTTP {stub.status}",
+                                                "code": stub.status}}).encode()
+                    self.send_response(stub.status)
+                    self.send_header("Content-Type", "application/json")
+                    self.send_header("Content-Length", str(len(err)))
+                    self.end_headers()
+                    self.wfile.write(err)
+                    return
                 bad = stub.malformed != 0
                 if stub.malformed > 0:
                     stub.malformed -= 1
@@ -192,8 +214,8 @@ class VLMStub:
 def vlm_stub():
     stubs = []
 
-    def make(malformed: int = 0) -> VLMStub:
-        s = VLMStub(malformed)
+    def make(malformed: int = 0, status: int = 200) -> VLMStub:
+        s = VLMStub(malformed, status)
         stubs.append(s)
         return s
 
@@ -202,21 +224,25 @@ def vlm_stub():
         s.close()
 
 
-def run_demo(out, *args, env_extra=None):
-    import os
+@pytest.fixture
+def run_demo(capsys, monkeypatch):
+    """``select2plan demo --out OUT --max-plans 3 ...`` in process, with a Gemini key set."""
+    monkeypatch.setenv("GEMINI_API_KEY", "dummy-key")
 
-    env = {**os.environ, "GEMINI_API_KEY": "dummy-key", **(env_extra or {})}
-    return subprocess.run([sys.executable, "-m", "select2plan.cli", "demo", "--out", str(out),
-                           "--max-plans", "3", *args], capture_output=True, text=True,
-                          timeout=600, env=env)
+    def run(out, *args: str) -> tuple[int, dict, str]:
+        code, stdout, stderr = run_cli(capsys, "demo", "--out", str(out), "--max-plans", "3",
+                                       *args)
+        return code, (json.loads(stdout) if stdout else {}), stderr
+
+    return run
 
 
-def test_demo_with_gemini_against_a_stub(tmp_path, vlm_stub):
+def test_demo_with_gemini_against_a_stub(tmp_path, vlm_stub, run_demo):
     s = vlm_stub()
-    r = run_demo(tmp_path / "g", "--vlm", "gemini", "--base-url", s.url)
-    assert r.returncode == 0, r.stderr
-    assert "Select2Plan with the gemini model gemini-2.5-flash" in r.stdout.splitlines()[0]
-    plan = json.loads(r.stdout.splitlines()[1])
+    code, summary, stderr = run_demo(tmp_path / "g", "--vlm", "gemini", "--base-url", s.url)
+    assert code == 0, stderr
+    assert "Select2Plan with the gemini model gemini-2.5-flash" in stderr.splitlines()[0]
+    plan = summary["first_plan"]
     assert plan["labels"] == [1] and plan["explanation"] == "stub: toward 1"  # the stub's answer
     assert plan["usage"]["input_tokens"] == 100 and len(plan["retrieved"]) >= 1
     assert s.requests
@@ -236,16 +262,17 @@ def test_demo_with_gemini_against_a_stub(tmp_path, vlm_stub):
         assert "CCTV" in body["systemInstruction"]["parts"][0]["text"]
     first = s.requests[0][1]["contents"]
     assert len(first) == 2 * len(plan["retrieved"]) + 1  # k examples, then the live frame
+    assert len(plan["retrieved"]) == 10  # k = 10 (the paper), as in every command
     tr = json.loads((tmp_path / "g" / "transcript.json").read_text())
     assert tr[0]["reply_json"]["labels"] == [1]
 
 
-def test_demo_with_openai_compatible_against_a_stub(tmp_path, vlm_stub):
+def test_demo_with_openai_compatible_against_a_stub(tmp_path, vlm_stub, run_demo):
     s = vlm_stub()
-    r = run_demo(tmp_path / "o", "--vlm", "openai", "--model", "local-vlm", "--base-url",
-                 s.url + "/v1")
-    assert r.returncode == 0, r.stderr
-    plan = json.loads(r.stdout.splitlines()[1])
+    code, summary, stderr = run_demo(tmp_path / "o", "--vlm", "openai", "--model", "local-vlm",
+                                     "--base-url", s.url + "/v1")
+    assert code == 0, stderr
+    plan = summary["first_plan"]
     assert plan["labels"] == [1] and plan["planner"] == "select2plan:local-vlm"
     for path, body in s.requests:
         assert path == "/v1/chat/completions" and body["model"] == "local-vlm"
@@ -260,86 +287,87 @@ def test_demo_with_openai_compatible_against_a_stub(tmp_path, vlm_stub):
         assert body["response_format"]["type"] == "json_schema"
 
 
-def test_malformed_answers_are_repaired_or_reported(tmp_path, vlm_stub):
+def test_malformed_answers_are_repaired_or_reported(tmp_path, vlm_stub, run_demo):
     s = vlm_stub(malformed=1)  # the first answer is prose: repaired by the next turn
-    r = run_demo(tmp_path / "rep", "--vlm", "gemini", "--base-url", s.url)
-    assert r.returncode == 0, r.stderr
-    plan = json.loads(r.stdout.splitlines()[1])
+    code, summary, stderr = run_demo(tmp_path / "rep", "--vlm", "gemini", "--base-url", s.url)
+    assert code == 0, stderr
+    plan = summary["first_plan"]
     assert plan["labels"] == [1] and plan["error"] is None
     repair = s.requests[1][1]["contents"]
     assert repair[-2]["role"] == "model" and "labels are one" in repair[-2]["parts"][0]["text"]
     assert "not valid" in repair[-1]["parts"][0]["text"]
 
-    s2 = vlm_stub(malformed=-1)  # never valid: the step fails, the run does not crash
-    r = run_demo(tmp_path / "bad", "--vlm", "gemini", "--base-url", s2.url)
-    assert r.returncode == 0, r.stderr
-    plan = json.loads(r.stdout.splitlines()[1])
+    s2 = vlm_stub(malformed=-1)  # never valid: the plan fails, the run does not crash: exit 1
+    code, summary, stderr = run_demo(tmp_path / "bad", "--vlm", "gemini", "--base-url", s2.url)
+    assert code == 1, stderr
+    plan = summary["first_plan"]
     assert plan["labels"] == [] and plan["error"].startswith("VLMBadAnswer")
-    summary = json.loads((tmp_path / "bad" / "run.json").read_text())
     assert summary["closed_loop"]["stop_reason"] == "the planner returned no labels"
     assert "VLMBadAnswer" in (tmp_path / "bad" / "index.html").read_text()
 
 
-def test_cli_plan_tpv(tmp_path, frames, vlm_stub):
+def test_cli_plan_tpv(tmp_path, frames, vlm_stub, capsys):
     import cv2
 
     f = next(fr for fr in frames if GeometricPlanner().plan(inp_of(fr)).labels)
     cv2.imwrite(str(tmp_path / "frame.png"), f.image)
     cv2.imwrite(str(tmp_path / "floor.png"), f.floor_mask.astype(np.uint8) * 255)
-    base = [sys.executable, "-m", "select2plan.cli", "plan", "tpv", str(tmp_path / "frame.png"),
-            "--floor-mask", str(tmp_path / "floor.png"), "--robot", f"{f.robot.x},{f.robot.y}",
+    base = ["plan", "tpv", str(tmp_path / "frame.png"), "--floor-mask",
+            str(tmp_path / "floor.png"), "--robot", f"{f.robot.x},{f.robot.y}",
             "--goal", f"{f.goal.x},{f.goal.y},{f.goal.radius}"]
-    r = subprocess.run([*base, "--out", str(tmp_path / "geo")], capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
-    plan = json.loads(r.stdout)
+    code, out, err = run_cli(capsys, *base, "--out", str(tmp_path / "geo"))
+    assert code == 0, err
+    plan = json.loads(out)
     assert plan["planner"] == "geometric-fallback" and plan["labels"]
-    assert "geometric fallback" in r.stderr
+    assert "geometric fallback" in err
     assert cv2.imread(str(tmp_path / "geo" / "annotated.png")).shape == f.image.shape
     s = vlm_stub()
-    r = subprocess.run([*base, "--vlm", "openai", "--model", "m", "--base-url", s.url + "/v1",
-                        "--out", str(tmp_path / "vlm")], capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
-    assert json.loads(r.stdout)["labels"] == [1] and len(s.requests) == 1
+    code, out, err = run_cli(capsys, *base, "--vlm", "openai", "--model", "m", "--base-url",
+                             s.url + "/v1", "--out", str(tmp_path / "vlm"))
+    assert code == 0, err
+    assert json.loads(out)["labels"] == [1] and len(s.requests) == 1
     assert json.loads((tmp_path / "vlm" / "transcript.json").read_text())["reply"]
-    r = subprocess.run([*base[:-2], "--goal", "1,2,3,4"], capture_output=True, text=True)
-    assert r.returncode == 2 and "--goal" in r.stderr
-    r = subprocess.run([*base, "--vlm", "openai", "--model", "m"], capture_output=True,
-                       text=True)
-    assert r.returncode == 2 and "--base-url" in r.stderr
+    with pytest.raises(SystemExit) as e:  # a malformed --goal is a usage error
+        run_cli(capsys, *base[:-2], "--goal", "1,2,3,4")
+    assert e.value.code == 2 and "--goal" in capsys.readouterr().err
+    code, out, err = run_cli(capsys, *base, "--vlm", "openai", "--model", "m")
+    assert code == 2 and "--base-url" in err and out == ""
+    code, out, err = run_cli(capsys, *base, "--vlm", "openai", "--base-url", s.url + "/v1")
+    assert code == 2 and "--model" in err and "gemini" not in err  # never the Gemini id
 
 
-def test_demo_replays_from_the_cache_offline(tmp_path, vlm_stub):
+def test_demo_replays_from_the_cache_offline(tmp_path, vlm_stub, run_demo):
     s = vlm_stub()
     cache = tmp_path / "cache"
-    r1 = run_demo(tmp_path / "a", "--vlm", "gemini", "--base-url", s.url, "--cache", str(cache))
-    assert r1.returncode == 0, r1.stderr
+    code, s1, err = run_demo(tmp_path / "a", "--vlm", "gemini", "--base-url", s.url,
+                             "--cache", str(cache))
+    assert code == 0, err
     n = len(s.requests)
     s.close()  # the server is gone: the replay must not need it
-    r2 = run_demo(tmp_path / "b", "--vlm", "gemini", "--base-url", "http://127.0.0.1:9",
-                  "--cache", str(cache), "--cache-mode", "read")
-    assert r2.returncode == 0, r2.stderr
-    p1, p2 = (json.loads(r.stdout.splitlines()[1]) for r in (r1, r2))
+    code, s2, err = run_demo(tmp_path / "b", "--vlm", "gemini", "--base-url",
+                             "http://127.0.0.1:9", "--cache", str(cache), "--cache-mode", "read")
+    assert code == 0, err
+    p1, p2 = s1["first_plan"], s2["first_plan"]
     p1.pop("latency_s"), p2.pop("latency_s")
     assert p1 == p2 and p1["labels"] == [1]
-    a = json.loads((tmp_path / "a" / "run.json").read_text())["closed_loop"]
-    b = json.loads((tmp_path / "b" / "run.json").read_text())["closed_loop"]
+    a, b = s1["closed_loop"], s2["closed_loop"]
     assert a["plans"] == b["plans"] and a["stop_reason"] == b["stop_reason"] and n > 0
 
 
-def test_demo_with_a_swin_memory(tmp_path):
+def test_demo_with_a_swin_memory(tmp_path, run_demo, monkeypatch):
     """The demo's memory through the Swin path a user's local model takes (tiny random weights
     saved to a folder, loaded by get_embedder("swin:<dir>"))."""
     import torch
     from transformers import SwinConfig, SwinModel, ViTImageProcessor
 
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
     torch.manual_seed(0)
     model_dir = tmp_path / "tiny-swin"
     SwinModel(SwinConfig(image_size=32, patch_size=2, embed_dim=16, depths=[1, 2, 1],
                          num_heads=[2, 2, 4], window_size=2)).save_pretrained(model_dir)
     ViTImageProcessor(size={"height": 32, "width": 32}).save_pretrained(model_dir)
-    r = run_demo(tmp_path / "s", "--embedder", f"swin:{model_dir}",
-                 env_extra={"HF_HUB_OFFLINE": "1"})
-    assert r.returncode == 0, r.stderr
-    summary = json.loads((tmp_path / "s" / "run.json").read_text())
+    code, summary, err = run_demo(tmp_path / "s", "--embedder", f"swin:{model_dir}")
+    assert code == 0, err
+    assert "offline fallback" not in err
     assert summary["memory"]["embedder"].startswith("swin:tiny-swin@")
     assert summary["memory"]["records"] == 12

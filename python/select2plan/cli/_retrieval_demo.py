@@ -4,14 +4,17 @@ A synthetic experiential memory stands in for embedded camera frames: rooms, epi
 room, and frames along each episode that drift slowly, as consecutive video frames do. Plain
 top-k retrieval returns near-duplicate frames of one episode; MMR returns diverse, still
 relevant experiences, which is what in-context examples need. No VLM and no images are involved:
-this demo exercises the retrieval engine only.
+this demo exercises the retrieval engine only. Its prose (tables, timings) goes to stderr; the
+command prints the result JSON on stdout.
 """
 
 from __future__ import annotations
 
 import html
 import json
+import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -53,7 +56,13 @@ def synthetic_memory(
     return SyntheticMemory(e.astype(np.float32), ep_room[ep], ep, frame)
 
 
-def _best_time(fn, repeat: int) -> float:
+def _say(text: str = "") -> None:
+    """Prose on stderr (stdout carries the command's JSON)."""
+    print(text, file=sys.stderr, flush=True)
+
+
+def _best_time(fn: Callable[[], object], repeat: int) -> float:
+    """The best wall time of ``repeat`` calls (a timing for the demo's table, not a test)."""
     best = float("inf")
     for _ in range(repeat):
         t = time.perf_counter()
@@ -103,8 +112,8 @@ def _svg(mem: SyntheticMemory, query, topk, picks, path: Path) -> None:
 def run(out: Path, *, n: int, dim: int, k: int, lambda_: float, seed: int) -> dict:
     """Builds the memory, retrieves, times the contenders, writes the picture and a JSON."""
     out.mkdir(parents=True, exist_ok=True)
-    print("select2plan retrieval-demo: retrieval over a synthetic memory (no VLM, no images): "
-          "plain top-k vs exact MMR, the sampler of Select2Plan.")
+    _say("select2plan retrieval-demo: retrieval over a synthetic memory (no VLM, no images): "
+         "plain top-k vs exact MMR, the sampler of Select2Plan.")
     mem = synthetic_memory(n, dim, seed=seed)
     e = mem.embeddings
     rng = np.random.default_rng(seed + 1)
@@ -115,23 +124,23 @@ def run(out: Path, *, n: int, dim: int, k: int, lambda_: float, seed: int) -> di
     others = np.flatnonzero(mem.episode != mem.episode[anchor])
     if len(others) == 0:
         others = np.arange(n)
-    print(f"memory: {n} frames x {dim} dims ({e.nbytes / 2**20:.0f} MiB), "
-          f"{len(np.unique(mem.episode))} episodes in {len(np.unique(mem.room))} rooms; "
-          f"query: a new frame near room {mem.room[anchor]}")
+    _say(f"memory: {n} frames x {dim} dims ({e.nbytes / 2**20:.0f} MiB), "
+         f"{len(np.unique(mem.episode))} episodes in {len(np.unique(mem.room))} rooms; "
+         f"query: a new frame near room {mem.room[anchor]}")
 
     topk, topk_s = select2plan.mmr(e, query, k, 1.0, candidates=others)
     picks, scores = select2plan.mmr(e, query, k, lambda_, candidates=others)
-    print(f"\n{'':>4} {'plain top-k':^28} | {'MMR, lambda=' + str(lambda_):^28}")
-    print(f"{'#':>4} {'room':>5} {'episode':>8} {'frame':>6} {'rel':>6} | "
-          f"{'room':>5} {'episode':>8} {'frame':>6} {'score':>7}")
+    _say(f"\n{'':>4} {'plain top-k':^28} | {'MMR, lambda=' + str(lambda_):^28}")
+    _say(f"{'#':>4} {'room':>5} {'episode':>8} {'frame':>6} {'rel':>6} | "
+         f"{'room':>5} {'episode':>8} {'frame':>6} {'score':>7}")
     for t in range(len(picks)):
         a, b = topk[t], picks[t]
-        print(f"{t + 1:>4} {mem.room[a]:>5} {mem.episode[a]:>8} {mem.frame[a]:>6} "
-              f"{topk_s[t]:>6.3f} | {mem.room[b]:>5} {mem.episode[b]:>8} {mem.frame[b]:>6} "
-              f"{scores[t]:>7.3f}")
+        _say(f"{t + 1:>4} {mem.room[a]:>5} {mem.episode[a]:>8} {mem.frame[a]:>6} "
+             f"{topk_s[t]:>6.3f} | {mem.room[b]:>5} {mem.episode[b]:>8} {mem.frame[b]:>6} "
+             f"{scores[t]:>7.3f}")
     distinct_top = len(set(mem.episode[topk].tolist()))
     distinct_mmr = len(set(mem.episode[picks].tolist()))
-    print(f"\ndistinct episodes among the picks: top-k {distinct_top}, MMR {distinct_mmr}")
+    _say(f"\ndistinct episodes among the picks: top-k {distinct_top}, MMR {distinct_mmr}")
 
     repeat = 3
     floor = _best_time(lambda: e @ query, repeat)
@@ -147,14 +156,14 @@ def run(out: Path, *, n: int, dim: int, k: int, lambda_: float, seed: int) -> di
         "floor_matvec_s": floor, "numpy_incremental_s": t_np, "select2plan_mmr_s": t_fn,
         "memory_index_f32_s": t_32, "memory_index_f16_s": t_16, "index_build_s": t_build,
     }
-    print(f"\nexact MMR over the whole memory, k={k} (best of {repeat}; 'passes' = time / one "
-          "`embeddings @ query`):")
-    for name, t in [("embeddings @ query (floor)", floor), ("numpy incremental MMR", t_np),
-                    ("select2plan.mmr", t_fn), ("MemoryIndex float32", t_32),
-                    ("MemoryIndex float16", t_16)]:
-        print(f"  {name:<28} {t * 1e3:8.1f} ms  {t / floor:5.2f} passes  "
-              f"{t_np / t:6.1f}x vs numpy")
-    print(f"  (both indexes built in {t_build:.2f} s, once)")
+    _say(f"\nexact MMR over the whole memory, k={k} (best of {repeat}; 'passes' = time / one "
+         "`embeddings @ query`):")
+    for name, secs in [("embeddings @ query (floor)", floor), ("numpy incremental MMR", t_np),
+                       ("select2plan.mmr", t_fn), ("MemoryIndex float32", t_32),
+                       ("MemoryIndex float16", t_16)]:
+        _say(f"  {name:<28} {secs * 1e3:8.1f} ms  {secs / floor:5.2f} passes  "
+             f"{t_np / secs:6.1f}x vs numpy")
+    _say(f"  (both indexes built in {t_build:.2f} s, once)")
 
     _svg(mem, query, topk, picks, out / "retrieval.svg")
     result = {
@@ -177,7 +186,7 @@ def run(out: Path, *, n: int, dim: int, k: int, lambda_: float, seed: int) -> di
         f"memory of {n} frames. Distinct episodes: top-k {distinct_top}, MMR {distinct_mmr}."
         "</p><img src='retrieval.svg'><pre>"
         + html.escape(json.dumps(result["timings"], indent=2)) + "</pre>")
-    print(f"\nwrote {out / 'retrieval.svg'}, {out / 'retrieval.json'}, {out / 'index.html'}")
+    _say(f"\nwrote {out / 'retrieval.svg'}, {out / 'retrieval.json'}, {out / 'index.html'}")
     return result
 
 

@@ -1,168 +1,193 @@
-"""`select2plan demo`: the whole third-person pipeline on a synthetic CCTV room.
+"""`select2plan demo` and `select2plan retrieval-demo`.
 
-A small experiential memory is built from synthetic episodes in other rooms (their ground truth
-as the recorded answers; embedded with the classical descriptor, the offline fallback), a new
-room is rendered, the planner plans on the live frame, and the robot tracks the plan in closed
-loop, re-planning after a couple of points. With no VLM configured the planner is the geometric
-fallback (a non-VLM baseline), and the first line says so.
+``demo``: the whole third-person pipeline on a synthetic CCTV room. A small experiential memory
+is built from synthetic episodes in other rooms (their ground truth as the recorded answers;
+embedded with the classical descriptor, the offline fallback, unless ``--embedder`` says
+otherwise), or ``--memory`` names an existing one (a folder or a Qdrant collection); a new room
+is rendered, the planner plans on the live frame, and the robot tracks the plan in closed loop,
+re-planning after a couple of points. With no VLM configured the planner is the geometric
+fallback (a non-VLM baseline), and the first line on stderr says so. The summary is the one
+JSON document on stdout.
+
+``retrieval-demo``: retrieval only, plain top-k vs exact MMR on a synthetic memory of
+embeddings (:mod:`select2plan.cli._retrieval_demo`).
 """
 
 from __future__ import annotations
 
+import argparse
 import html
 import json
 import shutil
-import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from select2plan.cli._common import (
+    add_cache_options,
+    add_closed_loop_options,
+    add_embedder_option,
+    add_memory_option,
+    add_output_option,
+    add_retrieval_options,
+    add_seed_option,
+    add_vlm_options,
+    emit,
+    note_embedder,
+    positive_int,
+    progress,
+    retrieval_config,
+    say,
+    vlm_config,
+)
+from select2plan.config import (
+    DEMO_MAX_PLANS,
+    ClosedLoopConfig,
+    RetrievalConfig,
+    VLMConfig,
+)
 
-def _stage(i: int, n: int, text: str) -> None:
-    width = 20
-    fill = width * i // n
-    sys.stderr.write(f"[{'#' * fill}{'.' * (width - fill)}] {i}/{n} {text}\n")
-    sys.stderr.flush()
+if TYPE_CHECKING:
+    from select2plan.keypoints import Keypoints
+    from select2plan.planners.base import Plan, TPVInput, TPVPlannerProtocol
+
+N_STAGES = 5
 
 
-def make_planner(vlm: str, *, model: str | None, base_url: str | None, sampler: Any,
-                 horizon: int, cache: str | None = None, cache_mode: str = "readwrite") -> Any:
-    """The planner the demo and `plan tpv` use: geometric fallback, or Select2Plan + a VLM."""
-    from select2plan.planners import GeometricPlanner, TPVPlanner
-
-    if vlm == "geometric":
-        return GeometricPlanner(horizon=horizon)
-    from select2plan.vlm import make_client
-
-    if vlm == "openai" and not model:
-        raise ValueError("--model: the OpenAI-compatible server's model name is required")
-    if vlm == "openai" and not base_url:
-        raise ValueError("--base-url: the OpenAI-compatible server's URL is required "
-                         "(e.g. http://localhost:8000/v1)")
-    kw: dict[str, Any] = {}
-    if cache:
-        from select2plan.vlm import ResponseCache
-
-        kw["cache"] = ResponseCache(cache, mode=cache_mode)
-    client = make_client(vlm, model or "gemini-2.5-flash", base_url=base_url, **kw)
-    return TPVPlanner(client, sampler, horizon=horizon)
+def _stage(i: int, text: str) -> None:
+    """One line per stage of the demo, on stderr."""
+    say(f"[{i}/{N_STAGES}] {text}")
 
 
-def run(out: Path, *, vlm: str = "geometric", model: str | None = None,
-        base_url: str | None = None, seed: int = 0, k: int = 6, lambda_: float = 0.5,
-        replan_after: int = 2, max_plans: int = 12, horizon: int = 4, cache: str | None = None,
-        cache_mode: str = "readwrite", embedder: str = "classical") -> dict[str, Any]:
-    """Runs the demo and writes its outputs to ``out``; returns the summary it prints."""
-    import cv2
+class _Recording:
+    """A TPV planner that keeps every plan of the wrapped one and reports each on stderr."""
 
-    from select2plan.embedders import get_embedder
-    from select2plan.envs import (
-        draw_closed_loop,
-        generate_frames,
-        generate_scene,
-        run_closed_loop,
-        write_tpv_dataset,
-    )
-    from select2plan.memory import ExperientialMemory, Sampler, contact_sheet, importers
-    from select2plan.planners import Plan, TPVInput
+    def __init__(self, inner: TPVPlannerProtocol) -> None:
+        self.inner = inner
+        self.name = inner.name
+        self.plans: list[Plan] = []
 
-    if vlm == "geometric":
-        print("select2plan demo: no VLM configured, so the planner is the GEOMETRIC FALLBACK "
-              "(a non-VLM baseline: shortest safe path over the keypoints); pass --vlm gemini "
-              "or --vlm openai to plan with a VLM.")
-    else:
-        print(f"select2plan demo: Select2Plan with the {vlm} model "
-              f"{model or 'gemini-2.5-flash'}" + (f" at {base_url}" if base_url else ""))
-    out.mkdir(parents=True, exist_ok=True)
-    n_stages = 5
+    def plan(self, inp: TPVInput, keypoints: Keypoints | None = None) -> Plan:
+        p = self.inner.plan(inp, keypoints=keypoints)
+        self.plans.append(p)
+        say(f"  plan {len(self.plans)}: {p.labels or p.error}")
+        return p
 
-    # 1. experiences: synthetic episodes in two other rooms, ground truth as answers
-    _stage(1, n_stages, "experiences: synthetic episodes in other rooms")
-    exp_dir = out / "experiences"
-    if exp_dir.exists():
-        shutil.rmtree(exp_dir)
-    write_tpv_dataset(exp_dir, generate_frames(6, seed + 1000, rooms=2, cameras=1))
 
-    # 2. the memory (classical descriptor: the offline fallback embedder, no weights needed)
-    what = ("classical descriptor, the offline fallback embedder" if embedder == "classical"
-            else embedder)
-    _stage(2, n_stages, f"memory: embedding experiences ({what})")
-    spec = embedder
-    embedder_obj = get_embedder(spec)
-    mem_dir = out / "memory"
-    if mem_dir.exists():
-        shutil.rmtree(mem_dir)
-    with ExperientialMemory.create(mem_dir, embedder_obj, spec=spec) as mem:
-        importers.build_memory(mem, importers.records_from_tpv_dataset(exp_dir), embedder_obj)
-    memory = ExperientialMemory.open(mem_dir)
-    sampler = Sampler(memory, embedder_obj, k=k, lambda_=lambda_)
-    planner = make_planner(vlm, model=model, base_url=base_url, sampler=sampler,
-                           horizon=horizon, cache=cache, cache_mode=cache_mode)
-
-    # 3. the live room and frame, and the first plan
-    _stage(3, n_stages, "live frame: a new room; planning")
-    # the sampled start/goal (of the first four) with the longest ground-truth path
-    frame = max(generate_frames(4, seed, rooms=1, cameras=1),
-                key=lambda f: f.ground_truth.path_length if f.ground_truth else 0.0)
-    scene = generate_scene(seed, 0, 0)
-    assert frame.goal is not None and frame.keypoints is not None
-    inp = TPVInput(image=frame.image, robot_xy=(frame.robot.x, frame.robot.y),
-                   goal=(frame.goal.x, frame.goal.y, frame.goal.radius),
-                   floor_mask=frame.floor_mask, room=frame.room)
-    first: Plan = planner.plan(inp, keypoints=frame.keypoints)
+def run(out: Path, *, vlm: VLMConfig | None = None, retrieval: RetrievalConfig | None = None,
+        loop: ClosedLoopConfig | None = None, seed: int = 0) -> dict[str, Any]:
+    """Runs the demo and writes its outputs to ``out``; returns the summary (also written to
+    ``out/run.json``)."""
+    from select2plan._deps import cv2_module
     from select2plan.annotate import annotate_tpv
+    from select2plan.datasets.tpv import write_tpv_dataset
+    from select2plan.embedders import get_embedder
+    from select2plan.envs import draw_closed_loop, generate_frames, generate_scene, run_closed_loop
+    from select2plan.factory import make_retriever, make_tpv_planner
+    from select2plan.memory import ExperientialMemory, contact_sheet, importers
+    from select2plan.planners.base import TPVInput
 
-    ann = annotate_tpv(frame.image, frame.keypoints,
-                       goal=(frame.goal.x, frame.goal.y, frame.goal.radius)).image.copy()
-    if first.labels:
-        cv2.polylines(ann, [np.round(first.pixel_path).astype(np.int32)], False, (60, 200, 60),
-                      2, cv2.LINE_AA)
-    cv2.imwrite(str(out / "live_annotated.png"), ann)
-    picks = sampler.sample(frame.image, query=None)
-    cv2.imwrite(str(out / "retrieved.png"), contact_sheet(frame.image, memory, picks))
+    cv2 = cv2_module()
+    vlm = vlm or VLMConfig()
+    retrieval = retrieval or RetrievalConfig()
+    loop = loop or ClosedLoopConfig(max_plans=DEMO_MAX_PLANS)
+    if vlm.kind == "geometric":
+        say("select2plan demo: no VLM configured, so the planner is the GEOMETRIC FALLBACK "
+            "(a non-VLM baseline: shortest safe path over the keypoints); pass --vlm gemini "
+            "or --vlm openai to plan with a VLM.")
+    else:
+        say(f"select2plan demo: Select2Plan with the {vlm.kind} model {vlm.model_id}"
+            + (f" at {vlm.base_url}" if vlm.base_url else ""))
+    out.mkdir(parents=True, exist_ok=True)
 
-    # 4. closed loop with re-planning
-    _stage(4, n_stages, f"closed loop: tracking, re-planning after {replan_after} points")
-    plans: list[Plan] = []
+    if retrieval.memory:
+        _stage(1, "experiences: none generated (--memory names an existing memory)")
+        _stage(2, f"memory: {retrieval.memory}")
+    else:
+        # 1. experiences: synthetic episodes in two other rooms, ground truth as answers
+        _stage(1, "experiences: synthetic episodes in other rooms")
+        exp_dir = out / "experiences"
+        if exp_dir.exists():
+            shutil.rmtree(exp_dir)
+        write_tpv_dataset(exp_dir, generate_frames(6, seed + 1000, rooms=2, cameras=1))
+        # 2. the memory, embedded with --embedder (default: the offline fallback)
+        spec = retrieval.build_embedder
+        _stage(2, f"memory: embedding experiences ({spec})")
+        embedder = get_embedder(spec)
+        mem_dir = out / "memory"
+        if mem_dir.exists():
+            shutil.rmtree(mem_dir)
+        with ExperientialMemory.create(mem_dir, embedder, spec=spec) as mem:
+            importers.build_memory(mem, importers.records_from_tpv_dataset(exp_dir), embedder,
+                                   progress=progress("demo memory"))
+        retrieval = RetrievalConfig(memory=str(mem_dir), embedder=spec, k=retrieval.k,
+                                    lambda_=retrieval.lambda_, scenario=retrieval.scenario)
+    retriever = make_retriever(retrieval)
+    assert retriever is not None
+    try:
+        note_embedder(retriever.embedder)
+        planner = make_tpv_planner(vlm, retriever, horizon=loop.horizon,
+                                   scenario=retrieval.scenario, fail_fast=True)
 
-    def closed_loop_planner(fr: Any) -> list[int]:
-        i = TPVInput(image=fr.image, robot_xy=(fr.robot.x, fr.robot.y),
-                     goal=(fr.goal.x, fr.goal.y, fr.goal.radius), floor_mask=fr.floor_mask,
-                     room=fr.room)
-        p = planner.plan(i, keypoints=fr.keypoints)
-        plans.append(p)
-        sys.stderr.write(f"  plan {len(plans)}: {p.labels or p.error}\n")
-        return p.labels
+        # 3. the live room and frame, and the first plan
+        _stage(3, "live frame: a new room; planning")
+        # the sampled start/goal (of the first four) with the longest ground-truth path
+        frame = max(generate_frames(4, seed, rooms=1, cameras=1),
+                    key=lambda f: f.ground_truth.path_length if f.ground_truth else 0.0)
+        scene = generate_scene(seed, 0, 0)
+        assert frame.goal is not None and frame.keypoints is not None
+        goal = (frame.goal.x, frame.goal.y, frame.goal.radius)
+        inp = TPVInput(image=frame.image, robot_xy=(frame.robot.x, frame.robot.y), goal=goal,
+                       floor_mask=frame.floor_mask, room=frame.room)
+        first: Plan = planner.plan(inp, keypoints=frame.keypoints)
+        ann = annotate_tpv(frame.image, frame.keypoints, goal=goal).image.copy()
+        if first.labels:
+            cv2.polylines(ann, [np.round(first.pixel_path).astype(np.int32)], False,
+                          (60, 200, 60), 2, cv2.LINE_AA)
+        cv2.imwrite(str(out / "live_annotated.png"), ann)
+        picks = retriever.sample(frame.image, scenario=retrieval.scenario, query=None)
+        cv2.imwrite(str(out / "retrieved.png"), contact_sheet(frame.image, retriever, picks))
 
-    run_ = run_closed_loop(scene, frame.robot.floor, (frame.goal.floor_x, frame.goal.floor_y),
-                           closed_loop_planner, replan_after=replan_after, max_plans=max_plans)
-    if run_.plans:
-        cv2.imwrite(str(out / "run.png"), draw_closed_loop(scene, run_))
+        # 4. closed loop with re-planning
+        _stage(4, f"closed loop: tracking, re-planning after {loop.replan_after} points")
+        recorder = _Recording(planner)
+        run_ = run_closed_loop(scene, frame.robot.floor, (frame.goal.floor_x, frame.goal.floor_y),
+                               recorder, replan_after=loop.replan_after, dt=loop.dt,
+                               max_plans=loop.max_plans,
+                               tracker=loop.gains.as_kwargs() or None)
+        if run_.plans:
+            cv2.imwrite(str(out / "run.png"), draw_closed_loop(scene, run_))
 
-    # 5. the record: transcripts, JSON, HTML
-    _stage(5, n_stages, "writing the transcript, run.json and index.html")
-    transcripts = [p.transcript for p in [first, *plans] if p.transcript is not None]
-    (out / "transcript.json").write_text(json.dumps(transcripts, indent=1))
-    summary = {"planner": first.planner, "first_plan": first.to_json(),
-               "closed_loop": {k_: v for k_, v in run_.to_json().items() if k_ != "poses"},
-               "usage": sum((p.usage for p in [first, *plans]), first.usage.__class__()
-                            ).to_json(),
-               "memory": {"records": len(memory), "embedder": memory.embedder.id},
-               "outputs": ["live_annotated.png", "retrieved.png", "run.png", "transcript.json",
-                           "run.json", "index.html"]}
-    (out / "run.json").write_text(json.dumps(summary, indent=1))
-    _write_html(out / "index.html", summary, vlm)
-    memory.close()
-    status = ("reached the goal" if run_.reached else
-              "collided" if run_.collided else run_.stop_reason)
-    print(json.dumps(first.to_json()))
-    print(f"closed loop: {status} after {len(run_.plans)} plans, {run_.time_s:.1f} s, "
-          f"{run_.path_length:.2f} m; outputs in {out}/ (open index.html)")
+        # 5. the record: transcripts, JSON, HTML
+        _stage(5, "writing the transcript, run.json and index.html")
+        plans = recorder.plans
+        transcripts = [p.transcript for p in [first, *plans] if p.transcript is not None]
+        (out / "transcript.json").write_text(json.dumps(transcripts, indent=1))
+        usage = first.usage.__class__()
+        for p in [first, *plans]:
+            usage = usage + p.usage
+        summary: dict[str, Any] = {
+            "planner": first.planner, "first_plan": first.to_json(),
+            "closed_loop": {k_: v for k_, v in run_.to_json().items() if k_ != "poses"},
+            "usage": usage.to_json(),
+            "memory": {"records": len(retriever), "embedder": retriever.embedder.id,
+                       "location": retriever.describe()},
+            "outputs": ["live_annotated.png", "retrieved.png", "run.png", "transcript.json",
+                        "run.json", "index.html"]}
+        (out / "run.json").write_text(json.dumps(summary, indent=1))
+        _write_html(out / "index.html", summary, vlm.kind)
+        status = ("reached the goal" if run_.reached else
+                  "collided" if run_.collided else run_.stop_reason)
+        say(f"closed loop: {status} after {len(run_.plans)} plans, {run_.time_s:.1f} s, "
+            f"{run_.path_length:.2f} m; outputs in {out}/ (open index.html)")
+    finally:
+        retriever.close()
     return summary
 
 
 def _write_html(path: Path, summary: dict[str, Any], vlm: str) -> None:
+    """The demo's page: the live frame and plan, the retrieved experiences, the closed loop."""
     plan = summary["first_plan"]
     loop = summary["closed_loop"]
     note = ("The planner is the geometric fallback (no VLM)." if vlm == "geometric" else
@@ -173,7 +198,7 @@ def _write_html(path: Path, summary: dict[str, Any], vlm: str) -> None:
 <title>select2plan demo</title>
 <style>body{{font-family:sans-serif;max-width:1300px;margin:2em auto}}img{{max-width:100%}}
 td{{padding:2px 8px;border-bottom:1px solid #ddd}}</style></head><body>
-<h1>select2plan demo</h1><p>{note} Memory: {summary['memory']['records']} synthetic
+<h1>select2plan demo</h1><p>{note} Memory: {summary['memory']['records']}
 experiences, embedded with {html.escape(summary['memory']['embedder'])}.</p>
 <h2>Live frame and first plan</h2><img src="live_annotated.png">
 <p>Labels {html.escape(str(plan['labels']))}; dangerous {html.escape(str(plan['dangerous']))};
@@ -184,3 +209,52 @@ experiences, embedded with {html.escape(summary['memory']['embedder'])}.</p>
 <table><tr><th>plan</th><th>labels</th></tr>{rows}</table>
 <p>Prompts and answers: <a href="transcript.json">transcript.json</a>; everything:
 <a href="run.json">run.json</a>.</p></body></html>""")
+
+
+def demo(args: argparse.Namespace) -> int:
+    """`select2plan demo`: exits 1 when the first plan (on the live frame) failed."""
+    loop = ClosedLoopConfig(replan_after=args.replan_after, horizon=args.horizon,
+                            max_plans=args.max_plans)
+    summary = run(Path(args.out), vlm=vlm_config(args), retrieval=retrieval_config(args),
+                  loop=loop, seed=args.seed)
+    emit(summary)
+    return 0 if summary["first_plan"]["labels"] and not summary["first_plan"]["error"] else 1
+
+
+def retrieval_demo(args: argparse.Namespace) -> int:
+    """`select2plan retrieval-demo`."""
+    from select2plan.cli import _retrieval_demo
+
+    emit(_retrieval_demo.run(Path(args.out), n=args.frames, dim=args.dim, k=args.k,
+                             lambda_=args.lambda_, seed=args.seed))
+    return 0
+
+
+def add_parsers(sub: Any) -> None:
+    """The `demo` and `retrieval-demo` commands."""
+    d = sub.add_parser("demo", help="the whole TPV pipeline on a synthetic CCTV room: memory, "
+                       "retrieval, planning, closed loop, pictures and an HTML page; exits 1 "
+                       "when the first plan failed")
+    add_output_option(d, "demo-out")
+    add_vlm_options(d)
+    add_memory_option(d, help="plan from this existing memory instead of building one")
+    add_embedder_option(d, building=True)
+    add_retrieval_options(d, memory=False, embedder=False)
+    add_closed_loop_options(d)
+    d.add_argument("--max-plans", type=positive_int, default=DEMO_MAX_PLANS,
+                   help=f"stop the closed loop after this many plans (default: "
+                   f"{DEMO_MAX_PLANS})")
+    add_seed_option(d)
+    add_cache_options(d)
+    d.set_defaults(func=demo)
+
+    rd = sub.add_parser("retrieval-demo", help="retrieval only: plain top-k vs exact MMR on a "
+                        "synthetic memory of embeddings, with timings and a picture")
+    add_output_option(rd, "retrieval-demo-out")
+    rd.add_argument("--frames", type=positive_int, default=200_000,
+                    help="memory size (default: 200000)")
+    rd.add_argument("--dim", type=positive_int, default=768,
+                    help="embedding dimension (default: 768)")
+    add_retrieval_options(rd, memory=False, embedder=False, scenario=False)
+    add_seed_option(rd)
+    rd.set_defaults(func=retrieval_demo)

@@ -6,29 +6,63 @@ written to ``<out>/current.png`` after every step: keep it open in an image view
 Each step becomes one record (setting fpv): the frame, the annotated frame, the answer JSON
 (``current_command``, ``next_command``, ``objects`` with their bearings, ``explanation``). A
 step is stored once the next command is known (its ``next_command``), so stopping loses at most
-the step being typed.
+the step being typed. Prompts and prose go to stderr; the command prints one JSON summary on
+stdout when the episode ends.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
+import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from select2plan.cli._common import (
+    add_embedder_option,
+    add_seed_option,
+    emit,
+    nonnegative_int,
+    note_embedder,
+    positive_int,
+)
+from select2plan.config import DEFAULT_EMBEDDER, FPVEvalSettings
 
-def record(env: Any, spec: Any, memory_dir: str | Path, *, embedder_spec: str = "classical",
-           out: str | Path = "record-out", commands: Any = None, max_steps: int = 25,
-           ask: Callable[[str], str] = input, say: Callable[[str], None] = print) -> int:
-    """Run one recorded episode; returns the number of steps stored."""
-    import cv2
+_FPV = FPVEvalSettings()
 
-    from select2plan.annotate.fpv import CommandSet, annotate_fpv
+
+def ask_stderr(prompt: str) -> str:
+    """``input()`` with the prompt on stderr (stdout carries the JSON); EOFError at the end."""
+    sys.stderr.write(prompt)
+    sys.stderr.flush()
+    line = sys.stdin.readline()
+    if not line:
+        raise EOFError
+    return line.rstrip("\n")
+
+
+def say_stderr(text: str) -> None:
+    """A line for the person recording, on stderr."""
+    print(text, file=sys.stderr, flush=True)
+
+
+def record(env: Any, spec: Any, memory_dir: str | Path, *,
+           embedder_spec: str = DEFAULT_EMBEDDER, out: str | Path = "record-out",
+           commands: Any = None, max_steps: int = _FPV.max_steps,
+           ask: Callable[[str], str] = ask_stderr,
+           say: Callable[[str], None] = say_stderr) -> dict[str, Any]:
+    """Run one recorded episode; returns a summary (steps stored, whether the target ended in
+    view)."""
+    from select2plan._deps import cv2_module
+    from select2plan.annotate.fpv import annotate_fpv
     from select2plan.embedders import get_embedder
+    from select2plan.envs.fpv.commands import CommandSet
     from select2plan.memory import ExperientialMemory, Record
     from select2plan.memory.episodic import EpisodicMemory
     from select2plan.planners.fpv import bearing_of
 
+    cv2 = cv2_module()
     cmds = commands or CommandSet.default()
     embedder = get_embedder(embedder_spec)
     outp = Path(out)
@@ -93,27 +127,48 @@ def record(env: Any, spec: Any, memory_dir: str | Path, *, embedder_spec: str = 
     found = any(o.object_type == spec.target for o in obs.visible_objects(env.visibility_distance))
     say(f"stored {stored} steps in {memory_dir}; the {spec.target} is "
         f"{'in view' if found else 'not in view'} at the end")
-    return stored
+    return {"stored": stored, "memory": str(memory_dir), "episode": episode,
+            "scene": spec.scene, "target": spec.target, "target_in_view": found,
+            "frame": str(outp / "current.png")}
 
 
-def main_record(args: Any) -> int:
-    """The CLI entry: pick the environment and the episode, then record."""
-    from select2plan.envs.fpv_base import TEST_OBJECTS, TRAIN_OBJECTS
+def record_fpv(args: argparse.Namespace) -> int:
+    """`select2plan record fpv`: pick the environment and the episode, then record."""
+    from select2plan.envs.fpv import TEST_OBJECTS, TRAIN_OBJECTS
+    from select2plan.factory import building_embedder_spec, make_fpv_env
 
-    if args.env == "offline":
-        from select2plan.envs.fpv_offline import OfflineFPVEnv
-
-        env = OfflineFPVEnv(seed=args.seed)
-    else:
-        from select2plan.envs.ai2thor_env import AI2ThorEnv
-
-        env = AI2ThorEnv()
-    objects = TRAIN_OBJECTS if args.objects == "known" else TEST_OBJECTS
-    eps = env.episodes(scene_types=[args.scene_type], objects=objects, scenes=args.scenes,
-                       n=args.episode + 1, seed=args.seed)
+    spec = building_embedder_spec(args.memory, args.embedder)
+    note_embedder(spec)
+    env = make_fpv_env(args.env, seed=args.seed)
     try:
-        record(env, eps[args.episode], args.memory, embedder_spec=args.embedder, out=args.out,
-               max_steps=args.max_steps)
+        objects = TRAIN_OBJECTS if args.objects == "known" else TEST_OBJECTS
+        eps = env.episodes(scene_types=[args.scene_type], objects=objects, scenes=args.scenes,
+                           n=args.episode + 1, seed=args.seed)
+        summary = record(env, eps[args.episode], args.memory, embedder_spec=spec, out=args.out,
+                         max_steps=args.max_steps)
     finally:
         env.close()
+    emit(summary)
     return 0
+
+
+def add_parsers(sub: Any) -> None:
+    """The `record` command group."""
+    rc = sub.add_parser("record", help="record experiences by hand")
+    rsub = rc.add_subparsers(dest="record_command", required=True)
+    rf = rsub.add_parser("fpv", help="drive the agent by typing command numbers and a reason "
+                         "per step; each step is stored in the experiential memory")
+    rf.add_argument("--memory", required=True, help="the memory folder (created or extended)")
+    rf.add_argument("--env", choices=["offline", "ai2thor"], default=_FPV.env)
+    rf.add_argument("--scene-type", choices=list(_FPV.scene_types), default="kitchen")
+    rf.add_argument("--scenes", choices=["known", "novel"], default="known")
+    rf.add_argument("--objects", choices=["known", "novel"], default="known")
+    rf.add_argument("--episode", type=nonnegative_int, default=0,
+                    help="which sampled episode (default: 0)")
+    add_seed_option(rf)
+    add_embedder_option(rf, building=True)
+    rf.add_argument("--max-steps", type=positive_int, default=_FPV.max_steps,
+                    help=f"steps at most (default: {_FPV.max_steps})")
+    rf.add_argument("--out", default="record-out", help="where current.png is written "
+                    "(default: record-out)")
+    rf.set_defaults(func=record_fpv)

@@ -77,7 +77,7 @@ def _int_list(value: Any, what: str) -> list[int] | None:
 
 def records_from_tpv_dataset(path: str | Path, *, crop: bool = False) -> Iterator[Record]:
     """Each frame with ground truth becomes a record whose answer is the ground truth."""
-    from select2plan.annotate import annotate_tpv
+    from select2plan.annotate.tpv import annotate_tpv
     from select2plan.datasets.tpv import load_tpv_dataset
 
     ds = load_tpv_dataset(path)
@@ -281,7 +281,7 @@ def records_from_human_traversal(video: str | Path, track: str | Path,
                                  goal: Any = None) -> Iterator[Record]:
     """A person walking through the room: at each sampled frame, keypoints around the person's
     floor point, and the labels their next ``lookahead`` seconds pass (source "human")."""
-    from select2plan.annotate import annotate_tpv
+    from select2plan.annotate.tpv import annotate_tpv
     from select2plan.keypoints import concentric_keypoints
     from select2plan.perception import floor_mask_from_file
 
