@@ -1,7 +1,8 @@
-//! One error type for the whole core: every fallible function returns [`Result`], and the
-//! bindings (`py/`, one `From<CoreError> for PyErr`) map it to Python's `ValueError` with the
-//! message `"<argument>: <what is wrong>"`. Argument conversion in the bindings refuses bad
-//! input through it too, so the core and the bindings word their refusals alike.
+//! One error type for the whole core: every fallible function returns [`Result`], and the bindings
+//! (`py/`, one `From<CoreError> for PyErr`) map it to `select2plan.errors.InputError` (a Python
+//! `ValueError`) with the message `"<argument>: <what is wrong>"`. Argument conversion in the
+//! bindings refuses bad input through it too, so the core and the bindings word their refusals
+//! alike.
 
 use std::fmt;
 

@@ -6,9 +6,10 @@
 //! - `geometry`: `concentric_keypoints` and `floor_clearance`;
 //! - `tracking`: `PathTracker`, `Unicycle` and `DifferentialDrive`.
 //!
-//! Every refusal is a [`CoreError`]; the one conversion below makes it Python's `ValueError`
-//! with the message `"<argument>: <what is wrong>"`. The type stubs are
-//! `python/select2plan/_core.pyi` (checked by `mypy.stubtest` in `tests/test_package.py`).
+//! Every refusal is a [`CoreError`]; the one conversion below makes it
+//! `select2plan.errors.InputError` (a `ValueError`) with the message `"<argument>: <what is
+//! wrong>"`. The type stubs are `python/select2plan/_core.pyi` (checked by `mypy.stubtest` in
+//! `tests/test_package.py`).
 
 mod convert;
 mod geometry;
@@ -16,12 +17,14 @@ mod mmr;
 mod tracking;
 
 use crate::error::CoreError;
-use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
+
+// `select2plan.errors.InputError`: a `ValueError` under the package's one exception root.
+pyo3::import_exception!(select2plan.errors, InputError);
 
 impl From<CoreError> for PyErr {
     fn from(e: CoreError) -> PyErr {
-        PyValueError::new_err(e.to_string())
+        InputError::new_err(e.to_string())
     }
 }
 
