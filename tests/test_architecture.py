@@ -243,3 +243,16 @@ def test_a_missing_dependency_is_one_class_that_names_the_extra() -> None:
         require("select2plan_no_such_module", "a test")
     assert isinstance(e.value, ImportError)
     assert "pip install" in str(e.value)
+
+
+def test_the_native_core_refuses_through_the_root() -> None:
+    """The Rust core's refusals (one CoreError) arrive as InputError, a ValueError."""
+    import numpy as np
+
+    from select2plan.errors import InputError
+
+    with pytest.raises(InputError, match="^k: ") as e:
+        select2plan.mmr(np.ones((4, 3), np.float32), np.ones(3, np.float32), 0)
+    assert isinstance(e.value, ValueError)
+    with pytest.raises(InputError, match="^floor_mask: "):
+        select2plan.concentric_keypoints(np.zeros((0, 0), bool), (1.0, 1.0), ring_spacing=5.0)
