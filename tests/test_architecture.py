@@ -146,7 +146,7 @@ def test_no_import_cycles() -> None:
     assert cycle is None, "import cycle: " + " -> ".join(cycle or [])
 
 
-#: Packages below the annotator and the CLI in the layer picture (docs/ARCHITECTURE.md).
+#: Modules that never import the annotator or the CLI (docs/ARCHITECTURE.md, "Layers").
 LOWER_LAYERS = ("keypoints", "datasets", "memory", "prompts", "vlm", "embedders", "errors",
                 "_deps", "config", "envs.fpv.commands")
 #: Documented exceptions: the importer draws the annotated image of each imported frame.

@@ -340,9 +340,10 @@ def test_swin_batching_and_progress(swin_dir, frames, capsys):
     assert calls == [(4, 6), (6, 6)]
     capsys.readouterr()
     get_embedder(f"swin:{swin_dir}", progress=True).embed(imgs[:2])
-    assert "2/2 images" in capsys.readouterr().err
+    err = capsys.readouterr().err  # a tqdm bar
+    assert "swin" in err and "2/2" in err
     get_embedder(f"swin:{swin_dir}").embed(imgs[:3])  # a small batch: no bar
-    assert "images" not in capsys.readouterr().err
+    assert "swin" not in capsys.readouterr().err
     with pytest.raises(ValueError, match="batch_size"):
         get_embedder(f"swin:{swin_dir}", batch_size=0)
 

@@ -15,7 +15,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -124,25 +123,17 @@ def _processor_settings(processor: Any) -> dict[str, Any]:
     return out
 
 
-class _Progress:
-    """A ``\\r`` progress bar on stderr, or the user's ``progress(done, total)`` callback."""
+def _progress_callback(progress: ProgressArg, total: int, label: str
+                       ) -> Callable[[int, int], None] | None:
+    """The user's ``progress(done, total)`` callback, or a tqdm bar on stderr (True: always;
+    None: above 64 images and only on a terminal; False: none)."""
+    if callable(progress):
+        return progress
+    if progress is False or (progress is None and total <= 64):
+        return None
+    from select2plan._progress import tqdm_progress
 
-    def __init__(self, progress: ProgressArg, total: int, label: str) -> None:
-        self.total, self.label = total, label
-        self.callback = progress if callable(progress) else None
-        self.bar = self.callback is None and (progress is True or (progress is None and total > 64))
-
-    def update(self, done: int) -> None:
-        if self.callback is not None:
-            self.callback(done, self.total)
-        elif self.bar:
-            width = 30
-            filled = width * done // max(self.total, 1)
-            sys.stderr.write(f"\r{self.label} [{'#' * filled}{'.' * (width - filled)}] "
-                             f"{done}/{self.total} images")
-            if done >= self.total:
-                sys.stderr.write("\n")
-            sys.stderr.flush()
+    return tqdm_progress(label, disable=False if progress is True else None)
 
 
 class SwinEmbedder:
@@ -250,7 +241,7 @@ class SwinEmbedder:
         out = np.empty((len(checked), self.dim), dtype=np.float32)
         if not checked:
             return out
-        bar = _Progress(self.progress, len(checked), "swin")
+        bar = _progress_callback(self.progress, len(checked), "swin")
         torch = self._torch
         with torch.inference_mode():
             for start in range(0, len(checked), self.batch_size):
@@ -258,5 +249,6 @@ class SwinEmbedder:
                 pixels = self.pixel_values(chunk).to(self.device, dtype=torch.float32)
                 hidden = self._net(pixel_values=pixels).last_hidden_state
                 out[start:start + len(chunk)] = hidden.mean(dim=1).float().cpu().numpy()
-                bar.update(start + len(chunk))
+                if bar is not None:
+                    bar(start + len(chunk), len(checked))
         return out
