@@ -1,9 +1,24 @@
-"""Shared test helpers: a float64 textbook MMR and data generators."""
+"""Shared test helpers: a float64 textbook MMR, data generators, the synthetic TPV world built
+once per session (frames, a dataset, its memory, the memory's Qdrant export) and the CLI run in
+process.
+
+The session fixtures are shared by every module: a test that changes a dataset or a memory
+copies it first (``shutil.copytree`` into ``tmp_path``); the frames' arrays are read-only.
+"""
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
+from collections.abc import Callable
+from pathlib import Path
+from typing import TYPE_CHECKING, NamedTuple
+
 import numpy as np
 import pytest
+
+if TYPE_CHECKING:
+    from select2plan.envs.tpv.frame import TPVFrame
 
 
 def reference_mmr(e, q, k, lambda_, candidates=None, metric="cosine"):
@@ -66,3 +81,135 @@ def clustered(rng, n, d, clusters, spread):
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)
+
+
+# ---- the synthetic TPV world, built once per session ---------------------------------------------
+
+#: `select2plan synth tpv --frames 4 --rooms 2 --cameras 1` (seed 0): 8 frames, room-major
+SYNTH_SEED, SYNTH_ROOMS, SYNTH_FRAMES = 0, 2, 4
+SYNTH_N = SYNTH_ROOMS * SYNTH_FRAMES
+SYNTH_ARGS = ["--frames", str(SYNTH_FRAMES), "--rooms", str(SYNTH_ROOMS), "--cameras", "1",
+              "--seed", str(SYNTH_SEED)]
+
+
+def _read_only(value: object) -> None:
+    """Make the numpy arrays of a (frozen) dataclass and of its dataclass fields read-only."""
+    if isinstance(value, np.ndarray):
+        value.setflags(write=False)
+    elif dataclasses.is_dataclass(value) and not isinstance(value, type):
+        for f in dataclasses.fields(value):
+            _read_only(getattr(value, f.name))
+
+
+@pytest.fixture(scope="session")
+def synthetic_frames() -> tuple[TPVFrame, ...]:
+    """The frames of :func:`tpv_dataset_dir`: seed 0, 2 rooms x 1 camera x 4 frames, room-major
+    (``[:4]`` room 0, ``[4:]`` room 1). A frame depends only on (seed, room, camera, index), so
+    ``[:n]`` equals ``generate_frames(n, 0, rooms=1)``. Read-only: copy an array to change it."""
+    from select2plan.envs import generate_frames
+
+    frames = tuple(generate_frames(SYNTH_FRAMES, SYNTH_SEED, rooms=SYNTH_ROOMS, cameras=1))
+    for f in frames:
+        _read_only(f)
+    return frames
+
+
+def folder_digest(folder: Path) -> str:
+    """A digest of every file under a folder (names and bytes), to prove it unchanged. SQLite's
+    side files that a reader leaves (``-shm``, an empty ``-wal``) are no change; a ``-wal``
+    holding pages is one."""
+    h = hashlib.sha256()
+    for f in sorted(folder.rglob("*")):
+        if not f.is_file() or f.name.endswith("-shm") or (
+                f.name.endswith("-wal") and f.stat().st_size == 0):
+            continue
+        h.update(str(f.relative_to(folder)).encode() + b"\0" + f.read_bytes())
+    return h.hexdigest()
+
+
+@pytest.fixture(scope="session")
+def tpv_dataset_dir(tmp_path_factory) -> Path:
+    """A TPV dataset written once by `select2plan synth tpv` (:data:`SYNTH_ARGS`, 8 frames).
+    Shared: copy it before changing it; the session checks at its end that nothing did."""
+    from select2plan.cli import main
+
+    out = tmp_path_factory.mktemp("session-tpv") / "tpv"
+    assert main(["synth", "tpv", *SYNTH_ARGS, "--out", str(out)]) == 0
+    digest = folder_digest(out)
+    yield out
+    assert folder_digest(out) == digest, f"a test changed the shared dataset {out}"
+
+
+@pytest.fixture(scope="session")
+def tpv_memory_dir(tpv_dataset_dir, tmp_path_factory) -> Path:
+    """The memory `select2plan memory build` makes of :func:`tpv_dataset_dir` (the classical
+    embedder, its spec recorded; 8 records). Shared: copy it before adding to it."""
+    from select2plan.cli import main
+
+    out = tmp_path_factory.mktemp("session-mem") / "mem"
+    assert main(["memory", "build", "--from-dataset", str(tpv_dataset_dir), "--embedder",
+                 "classical", "--out", str(out)]) == 0
+    digest = folder_digest(out)
+    yield out
+    assert folder_digest(out) == digest, f"a test changed the shared memory {out}"
+
+
+@pytest.fixture(scope="session")
+def tpv_qdrant(tpv_memory_dir, tmp_path_factory) -> str:
+    """:func:`tpv_memory_dir` exported to a local Qdrant folder, as a ``--memory`` location
+    (``qdrant:<folder>/tpv``). Open it only inside a ``with``: local mode locks the folder."""
+    from select2plan.cli import main
+
+    folder = tmp_path_factory.mktemp("session-qdrant") / "qd"
+    assert main(["memory", "export-qdrant", str(tpv_memory_dir), "--path", str(folder),
+                 "--collection", "tpv"]) == 0
+    return f"qdrant:{folder}/tpv"
+
+
+# ---- loopback VLMs (tests/stubs.py) --------------------------------------------------------------
+
+
+@pytest.fixture
+def vlm_stub():
+    """Make :class:`stubs.VLMStub` servers (``vlm_stub(malformed=0, status=200)``); all are
+    closed after the test."""
+    from stubs import VLMStub
+
+    made: list[VLMStub] = []
+
+    def make(malformed: int = 0, status: int = 200) -> VLMStub:
+        made.append(VLMStub(malformed, status))
+        return made[-1]
+
+    yield make
+    for s in made:
+        s.close()
+
+
+# ---- the CLI in process --------------------------------------------------------------------------
+
+
+class CLIResult(NamedTuple):
+    """What a `select2plan` run gave: its exit code, stdout and stderr."""
+
+    code: int
+    out: str
+    err: str
+
+
+@pytest.fixture
+def run_cli(capsys) -> Callable[..., CLIResult]:
+    """``select2plan *args`` in this process, as a shell would see it: the exit code (argparse's
+    SystemExit included), stdout and stderr. ``stdin`` is sys.stdin (monkeypatch it)."""
+    from select2plan.cli import main
+
+    def run(*args: str) -> CLIResult:
+        capsys.readouterr()  # drop what came before
+        try:
+            code = main([str(a) for a in args])
+        except SystemExit as e:
+            code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+        out, err = capsys.readouterr()
+        return CLIResult(code, out, err)
+
+    return run

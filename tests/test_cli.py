@@ -6,11 +6,12 @@ from __future__ import annotations
 
 import io
 import json
+import shutil
 import sys
 
 import numpy as np
 import pytest
-from test_planner_tpv import VLMStub
+from stubs import VLMStub
 
 from select2plan import cli
 from select2plan.cli import build_parser, main
@@ -20,14 +21,6 @@ from select2plan.config import DEFAULT_EMBEDDER, DEFAULT_GEMINI_MODEL, Retrieval
 pytestmark = pytest.mark.filterwarnings("ignore:Failed to obtain server version")
 
 
-def run(capsys, *args: str) -> tuple[int, str, str]:
-    """``select2plan *args`` in process: (exit code, stdout, stderr)."""
-    capsys.readouterr()
-    code = main(list(args))
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
 def one_json(out: str) -> dict:
     """stdout must be exactly one JSON document (an object)."""
     doc = json.loads(out)
@@ -35,35 +28,16 @@ def one_json(out: str) -> dict:
     return doc
 
 
-@pytest.fixture
-def stub():
-    stubs: list[VLMStub] = []
-
-    def make(malformed: int = 0, status: int = 200) -> VLMStub:
-        s = VLMStub(malformed, status)
-        stubs.append(s)
-        return s
-
-    yield make
-    for s in stubs:
-        s.close()
-
-
 @pytest.fixture(scope="module")
-def world(tmp_path_factory):
-    """A TPV dataset, its memory (classical), the memory exported to a local Qdrant folder,
-    and one frame of the dataset written as plan tpv inputs."""
+def world(tmp_path_factory, tpv_dataset_dir, tpv_memory_dir, tpv_qdrant):
+    """The session's TPV dataset, its memory (classical) and the memory's local Qdrant export,
+    a folder for this module's outputs, and one frame of the dataset written as plan tpv inputs."""
     import cv2
 
     from select2plan.datasets.tpv import load_tpv_dataset
 
     root = tmp_path_factory.mktemp("cli")
-    ds, mem = root / "ds", root / "mem"
-    assert main(["synth", "tpv", "--out", str(ds), "--frames", "3", "--rooms", "2",
-                 "--cameras", "1"]) == 0
-    assert main(["memory", "build", "--from-dataset", str(ds), "--out", str(mem)]) == 0
-    assert main(["memory", "export-qdrant", str(mem), "--path", str(root / "qd"),
-                 "--collection", "tpv"]) == 0
+    ds, mem = tpv_dataset_dir, tpv_memory_dir
     data = load_tpv_dataset(ds)
     rec = data[0]
     cv2.imwrite(str(root / "frame.png"), data.image(rec))
@@ -71,14 +45,14 @@ def world(tmp_path_factory):
     plan = ["plan", "tpv", str(root / "frame.png"), "--floor-mask", str(root / "floor.png"),
             "--robot", f"{rec.robot.x},{rec.robot.y}",
             "--goal", f"{rec.goal.x},{rec.goal.y},{rec.goal.radius}", "--room", rec.room]
-    return {"root": root, "ds": ds, "mem": mem, "qdrant": f"qdrant:{root / 'qd'}/tpv",
+    return {"root": root, "ds": ds, "mem": mem, "qdrant": tpv_qdrant,
             "plan": plan, "n": len(data)}
 
 
 # ---- exit codes --------------------------------------------------------------------------------
 
 
-def test_a_missing_input_file_exits_3_naming_it(world, tmp_path, capsys):
+def test_a_missing_input_file_exits_3_naming_it(world, tmp_path, run_cli):
     cases = [
         (["plan", "tpv", str(tmp_path / "nope.png"), "--floor-mask", "x.png"], "nope.png"),
         (["memory", "info", str(tmp_path / "no-memory")], "no-memory"),
@@ -92,105 +66,105 @@ def test_a_missing_input_file_exits_3_naming_it(world, tmp_path, capsys):
           str(tmp_path / "mask.png")], "mask.png"),
     ]
     for argv, name in cases:
-        code, out, err = run(capsys, *argv)
+        code, out, err = run_cli(*argv)
         assert code == 3, (argv, err)
         assert name in err and err.startswith("select2plan: error: "), err
         assert "Traceback" not in err and out == ""
 
 
 def test_a_missing_optional_dependency_exits_4_with_the_install_hint(world, monkeypatch,
-                                                                     capsys):
+                                                                     run_cli):
     monkeypatch.setitem(sys.modules, "qdrant_client", None)
-    code, out, err = run(capsys, "memory", "info", world["qdrant"])
+    code, out, err = run_cli("memory", "info", world["qdrant"])
     assert code == 4 and out == "" and "Traceback" not in err
     assert 'pip install "select2plan[qdrant]"' in err and "memory folder" in err  # the offline way
     monkeypatch.setitem(sys.modules, "torch", None)
     monkeypatch.setitem(sys.modules, "transformers", None)
-    code, out, err = run(capsys, "memory", "build", "--from-dataset", str(world["ds"]),
-                         "--out", str(world["root"] / "swin-mem"), "--embedder", "swin")
+    code, out, err = run_cli("memory", "build", "--from-dataset", str(world["ds"]),
+                             "--out", str(world["root"] / "swin-mem"), "--embedder", "swin")
     assert code == 4 and out == ""
     assert 'pip install "select2plan[swin]"' in err and "--embedder classical" in err
 
 
-def test_a_bare_import_error_of_a_third_party_module_also_exits_4(monkeypatch, capsys):
+def test_a_bare_import_error_of_a_third_party_module_also_exits_4(monkeypatch, run_cli):
     def fail(args):
         raise ModuleNotFoundError("No module named 'ultralytics'", name="ultralytics")
 
     monkeypatch.setattr(cli.synth, "synth_tpv", fail)
-    code, _, err = run(capsys, "synth", "tpv", "--out", "unused")
+    code, _, err = run_cli("synth", "tpv", "--out", "unused")
     assert code == 4 and 'pip install "select2plan[yolo]"' in err and "ArUco" in err
 
 
 @pytest.mark.parametrize("status", [401, 500])
-def test_a_vlm_service_error_exits_5(world, stub, status, capsys):
+def test_a_vlm_service_error_exits_5(world, vlm_stub, status, run_cli):
     """The real OpenAI client against a loopback server that refuses (401) or fails (500)."""
-    s = stub(status=status)
-    code, out, err = run(capsys, *world["plan"], "--vlm", "openai", "--model", "m",
-                         "--base-url", s.url + "/v1", "--max-retries", "0",
-                         "--out", str(world["root"] / f"p{status}"))
+    s = vlm_stub(status=status)
+    code, out, err = run_cli(*world["plan"], "--vlm", "openai", "--model", "m",
+                             "--base-url", s.url + "/v1", "--max-retries", "0",
+                             "--out", str(world["root"] / f"p{status}"))
     assert code == 5, err
     assert out == "" and "Traceback" not in err and str(status) in err
     assert len(s.requests) == 1  # no retry with --max-retries 0, and 401 is never retried
 
 
-def test_usage_errors_exit_2(world, capsys):
+def test_usage_errors_exit_2(world, run_cli):
     with pytest.raises(SystemExit) as e:
         main(["plan", "tpv", "--no-such-option"])
     assert e.value.code == 2
-    code, out, err = run(capsys, "memory", "export-qdrant", str(world["mem"]))
+    code, out, err = run_cli("memory", "export-qdrant", str(world["mem"]))
     assert code == 2 and "exactly one of --url and --path" in err and out == ""
-    code, _, err = run(capsys, "eval", "fpv", "--vlm", "openai", "--base-url", "http://x/v1",
-                       "--out", "unused")
+    code, _, err = run_cli("eval", "fpv", "--vlm", "openai", "--base-url", "http://x/v1",
+                           "--out", "unused")
     assert code == 2 and "--model" in err and DEFAULT_GEMINI_MODEL not in err
-    code, _, err = run(capsys, "eval", "fpv", "--scene-types", "garage", "--out", "unused")
+    code, _, err = run_cli("eval", "fpv", "--scene-types", "garage", "--out", "unused")
     assert code == 2 and "--scene-types" in err and "garage" in err
 
 
-def test_a_failed_plan_exits_1_and_still_prints_it(world, stub, capsys):
-    s = stub(malformed=-1)  # never a valid answer
-    code, out, err = run(capsys, *world["plan"], "--vlm", "openai", "--model", "m",
-                         "--base-url", s.url + "/v1", "--max-repairs", "0",
-                         "--out", str(world["root"] / "failed"))
+def test_a_failed_plan_exits_1_and_still_prints_it(world, vlm_stub, run_cli):
+    s = vlm_stub(malformed=-1)  # never a valid answer
+    code, out, err = run_cli(*world["plan"], "--vlm", "openai", "--model", "m",
+                             "--base-url", s.url + "/v1", "--max-repairs", "0",
+                             "--out", str(world["root"] / "failed"))
     assert code == 1, err
     plan = one_json(out)
     assert plan["labels"] == [] and plan["error"].startswith("VLMBadAnswer")
     assert "plan failed" in err
 
 
-def test_an_evaluation_exits_1_when_every_row_failed_or_any_with_strict(world, stub, capsys):
-    s = stub(status=401)
+def test_an_evaluation_exits_1_when_every_row_failed_or_any_with_strict(world, vlm_stub, run_cli):
+    s = vlm_stub(status=401)
     base = ["eval", "tpv", str(world["ds"]), "--vlm", "openai", "--model", "m", "--base-url",
             s.url + "/v1", "--scenario", "zero-shot", "--runs", "1", "--limit", "2",
             "--concurrency", "1"]
-    code, out, err = run(capsys, *base, "--out", str(world["root"] / "e401"))
+    code, out, err = run_cli(*base, "--out", str(world["root"] / "e401"))
     summary = one_json(out)
     assert code == 1 and summary["status"] == "every row failed" and "warning" in err
-    ok = stub(malformed=1)  # exactly one bad answer (no repair turn): one of two rows fails
+    ok = vlm_stub(malformed=1)  # exactly one bad answer (no repair turn): one of two rows fails
     base[base.index(s.url + "/v1")] = ok.url + "/v1"
     out_dir = str(world["root"] / "ehalf")
-    code, out, err = run(capsys, *base, "--max-repairs", "0", "--out", out_dir)
+    code, out, err = run_cli(*base, "--max-repairs", "0", "--out", out_dir)
     summary = one_json(out)
     assert code == 0 and summary["failed_rows"] == 1 and summary["rows"] == 2, err
     n = len(ok.requests)
-    code, out, _ = run(capsys, *base, "--max-repairs", "0", "--out", out_dir, "--strict")
+    code, out, _ = run_cli(*base, "--max-repairs", "0", "--out", out_dir, "--strict")
     assert code == 1 and one_json(out)["failed_rows"] == 1 and len(ok.requests) == n  # resumed
 
 
-def test_debug_shows_the_traceback(tmp_path, capsys):
+def test_debug_shows_the_traceback(tmp_path, run_cli):
     missing = str(tmp_path / "no-memory")
-    code, _, err = run(capsys, "memory", "info", missing)
+    code, _, err = run_cli("memory", "info", missing)
     assert code == 3 and "Traceback" not in err
     for argv in (["--debug", "memory", "info", missing], ["memory", "info", missing, "--debug"]):
-        code, _, err = run(capsys, *argv)
+        code, _, err = run_cli(*argv)
         assert code == 3 and "Traceback (most recent call last)" in err and missing in err
 
 
-def test_an_unexpected_error_is_one_line_and_exits_1(monkeypatch, capsys):
+def test_an_unexpected_error_is_one_line_and_exits_1(monkeypatch, run_cli):
     def boom(args):
         raise RuntimeError("boom")
 
     monkeypatch.setattr(cli.synth, "synth_tpv", boom)
-    code, out, err = run(capsys, "synth", "tpv", "--out", "unused")
+    code, out, err = run_cli("synth", "tpv", "--out", "unused")
     assert code == 1 and out == ""
     assert err == ("select2plan: internal error: RuntimeError: boom; run with --debug for the "
                    "traceback\n")
@@ -199,14 +173,14 @@ def test_an_unexpected_error_is_one_line_and_exits_1(monkeypatch, capsys):
         raise ModuleNotFoundError("No module named 'select2plan.gone'", name="select2plan.gone")
 
     monkeypatch.setattr(cli.synth, "synth_tpv", bug)
-    code, _, err = run(capsys, "synth", "tpv", "--out", "unused")
+    code, _, err = run_cli("synth", "tpv", "--out", "unused")
     assert code == 1 and "internal error" in err  # a module of ours missing is a bug
 
     def interrupted(args):
         raise KeyboardInterrupt
 
     monkeypatch.setattr(cli.synth, "synth_tpv", interrupted)
-    code, _, err = run(capsys, "synth", "tpv", "--out", "unused")
+    code, _, err = run_cli("synth", "tpv", "--out", "unused")
     assert code == 130 and err == "select2plan: interrupted\n"
 
 
@@ -223,12 +197,14 @@ def test_the_exit_codes_are_in_the_help(capsys):
 # ---- stdout is one JSON document -----------------------------------------------------------------
 
 
-def test_every_command_prints_one_json_document(world, tmp_path, monkeypatch, capsys):
+def test_every_command_prints_one_json_document(world, tmp_path, monkeypatch, run_cli):
     root = world["root"]
+    mem = tmp_path / "mem"
+    shutil.copytree(world["mem"], mem)  # `memory build` adds to it: not the shared one
     commands = [
         ["synth", "tpv", "--out", str(tmp_path / "ds"), "--frames", "1", "--rooms", "1",
          "--cameras", "1"],
-        ["memory", "build", "--from-dataset", str(world["ds"]), "--out", str(world["mem"])],
+        ["memory", "build", "--from-dataset", str(world["ds"]), "--out", str(mem)],
         ["memory", "info", str(world["mem"])],
         ["memory", "info", world["qdrant"]],
         ["memory", "query", str(world["mem"]), str(root / "frame.png"), "--k", "2",
@@ -242,14 +218,14 @@ def test_every_command_prints_one_json_document(world, tmp_path, monkeypatch, ca
         ["retrieval-demo", "--out", str(tmp_path / "rd"), "--frames", "2000", "--dim", "16"],
     ]
     for argv in commands:
-        code, out, err = run(capsys, *argv)
+        code, out, err = run_cli(*argv)
         assert code == 0, (argv, err)
         one_json(out)
-    assert one_json(run(capsys, *commands[1])[1])["added"] == 0  # re-running adds nothing
-    assert one_json(run(capsys, *commands[9])[1])["kind"] == "tpv"
+    assert one_json(run_cli(*commands[1])[1])["added"] == 0  # re-running adds nothing
+    assert one_json(run_cli(*commands[9])[1])["kind"] == "tpv"
     monkeypatch.setattr(sys, "stdin", io.StringIO("4\nahead\n0\nhere\n"))
-    code, out, err = run(capsys, "record", "fpv", "--memory", str(tmp_path / "fm"), "--out",
-                         str(tmp_path / "rec"))
+    code, out, err = run_cli("record", "fpv", "--memory", str(tmp_path / "fm"), "--out",
+                             str(tmp_path / "rec"))
     assert code == 0 and one_json(out)["stored"] == 2 and "command> " in err
 
 
@@ -290,18 +266,18 @@ def test_defaults_agree_across_commands():
 
 
 def _requests(s: VLMStub) -> list[dict]:
-    bodies = [body for _, body in s.requests]
+    bodies = [r.body for r in s.requests]
     s.requests.clear()
     return bodies
 
 
-def test_plan_tpv_and_eval_tpv_from_qdrant_use_the_same_examples(world, stub, capsys):
-    s = stub()
+def test_plan_tpv_and_eval_tpv_from_qdrant_use_the_same_examples(world, vlm_stub, run_cli):
+    s = vlm_stub()
     vlm = ["--vlm", "openai", "--model", "m", "--base-url", s.url + "/v1", "--k", "3"]
     plans, bodies = {}, {}
     for name, memory in (("folder", str(world["mem"])), ("qdrant", world["qdrant"])):
-        code, out, err = run(capsys, *world["plan"], *vlm, "--memory", memory, "--out",
-                             str(world["root"] / f"plan-{name}"))
+        code, out, err = run_cli(*world["plan"], *vlm, "--memory", memory, "--out",
+                                 str(world["root"] / f"plan-{name}"))
         assert code == 0, err
         plans[name] = one_json(out)
         bodies[name] = _requests(s)
@@ -312,8 +288,8 @@ def test_plan_tpv_and_eval_tpv_from_qdrant_use_the_same_examples(world, stub, ca
     rows = {}
     for name, memory in (("folder", str(world["mem"])), ("qdrant", world["qdrant"])):
         out_dir = world["root"] / f"eval-{name}"
-        code, out, err = run(capsys, "eval", "tpv", str(world["ds"]), *vlm, "--memory", memory,
-                             "--scenario", "A", "--runs", "1", "--out", str(out_dir))
+        code, out, err = run_cli("eval", "tpv", str(world["ds"]), *vlm, "--memory", memory,
+                                 "--scenario", "A", "--runs", "1", "--out", str(out_dir))
         assert code == 0, err
         assert one_json(out)["failed_rows"] == 0
         lines = (out_dir / "results.jsonl").read_text().splitlines()
@@ -324,13 +300,13 @@ def test_plan_tpv_and_eval_tpv_from_qdrant_use_the_same_examples(world, stub, ca
         assert not any(u.endswith("/" + frame_id) for u in picked)
 
 
-def test_demo_from_qdrant_uses_the_same_examples(world, stub, capsys):
-    s = stub()
+def test_demo_from_qdrant_uses_the_same_examples(world, vlm_stub, run_cli):
+    s = vlm_stub()
     summaries, bodies = {}, {}
     for name, memory in (("folder", str(world["mem"])), ("qdrant", world["qdrant"])):
-        code, out, err = run(capsys, "demo", "--out", str(world["root"] / f"demo-{name}"),
-                             "--memory", memory, "--vlm", "openai", "--model", "m",
-                             "--base-url", s.url + "/v1", "--k", "4", "--max-plans", "2")
+        code, out, err = run_cli("demo", "--out", str(world["root"] / f"demo-{name}"),
+                                 "--memory", memory, "--vlm", "openai", "--model", "m",
+                                 "--base-url", s.url + "/v1", "--k", "4", "--max-plans", "2")
         assert code == 0, err
         assert "experiences: none generated" in err
         summaries[name] = one_json(out)
@@ -343,22 +319,22 @@ def test_demo_from_qdrant_uses_the_same_examples(world, stub, capsys):
     assert q["memory"]["location"] == world["qdrant"]
 
 
-def test_eval_fpv_from_qdrant_uses_the_same_examples(tmp_path, stub, monkeypatch, capsys):
+def test_eval_fpv_from_qdrant_uses_the_same_examples(tmp_path, vlm_stub, monkeypatch, run_cli):
     mem = tmp_path / "fpv-mem"
     for episode, typed in ((0, "5\nturn\n4\nahead\n0\nthere\n"), (1, "4\non\n6\nright\n0\nok\n")):
         monkeypatch.setattr(sys, "stdin", io.StringIO(typed))
-        code, _, err = run(capsys, "record", "fpv", "--memory", str(mem), "--episode",
-                           str(episode), "--out", str(tmp_path / "rec"))
+        code, _, err = run_cli("record", "fpv", "--memory", str(mem), "--episode",
+                               str(episode), "--out", str(tmp_path / "rec"))
         assert code == 0, err
-    code, _, err = run(capsys, "memory", "export-qdrant", str(mem), "--path",
-                       str(tmp_path / "qd"), "--collection", "fpv")
+    code, _, err = run_cli("memory", "export-qdrant", str(mem), "--path",
+                           str(tmp_path / "qd"), "--collection", "fpv")
     assert code == 0, err
-    s = stub()
+    s = vlm_stub()
     bodies, summaries = {}, {}
     for name, memory in (("folder", str(mem)), ("qdrant", f"qdrant:{tmp_path / 'qd'}/fpv")):
-        code, out, err = run(capsys, "eval", "fpv", "--episodes", "1", "--max-steps", "2",
-                             "--vlm", "openai", "--model", "m", "--base-url", s.url + "/v1",
-                             "--memory", memory, "--k", "3", "--out", str(tmp_path / name))
+        code, out, err = run_cli("eval", "fpv", "--episodes", "1", "--max-steps", "2",
+                                 "--vlm", "openai", "--model", "m", "--base-url", s.url + "/v1",
+                                 "--memory", memory, "--k", "3", "--out", str(tmp_path / name))
         summaries[name] = one_json(out)
         bodies[name] = _requests(s)
     assert bodies["folder"] and bodies["folder"] == bodies["qdrant"]

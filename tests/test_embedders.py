@@ -40,14 +40,12 @@ TINY_DIM = 16 * 2 ** 2  # embed_dim * 2 ** (num_layers - 1)
 
 
 @pytest.fixture(scope="module")
-def frames() -> dict[str, list[np.ndarray]]:
-    """Two synthetic rooms, two frames each (640x480 BGR)."""
-    from select2plan.envs import generate_frames
-
+def frames(synthetic_frames) -> dict[str, list[np.ndarray]]:
+    """Two synthetic rooms, two frames each (640x480 BGR; the session's frames 0-1 of each)."""
     out: dict[str, list[np.ndarray]] = {}
-    for f in generate_frames(2, 0, rooms=2):
-        out.setdefault(f.room, []).append(f.image)
-    assert len(out) == 2
+    for f in [*synthetic_frames[:2], *synthetic_frames[4:6]]:
+        out.setdefault(f.room, []).append(f.image.copy())  # writable, as a user's image is
+    assert len(out) == 2 and all(len(v) == 2 for v in out.values())
     return out
 
 

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import csv
+import io
 import json
-import subprocess
-import sys
 
 import pytest
+from stubs import scripted_openai
 from test_eval_tpv import html_tables, snapshot
 
 from select2plan.annotate.fpv import CommandSet
@@ -82,46 +82,6 @@ def test_the_oracle_finds_targets_efficiently(env_and_episodes):
             assert r.shortest_path_length <= r.path_length + 1e-9 and 0 < r.spl <= 1
 
 
-class ScriptedOpenAI:
-    """An OpenAI-compatible /v1/chat/completions server on 127.0.0.1 answering from a script."""
-
-    def __init__(self, answers):
-        import threading
-        from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
-
-        self.answers = list(answers)
-        self.requests = []
-        me = self
-
-        class H(BaseHTTPRequestHandler):
-            def log_message(self, *a):
-                pass
-
-            def do_POST(self):
-                body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
-                me.requests.append(body)
-                text = me.answers[min(len(me.requests), len(me.answers)) - 1]
-                data = json.dumps({
-                    "id": "x", "object": "chat.completion", "created": 0, "model": "m",
-                    "choices": [{"index": 0, "finish_reason": "stop",
-                                 "message": {"role": "assistant", "content": text}}],
-                    "usage": {"prompt_tokens": 50, "completion_tokens": 5,
-                              "total_tokens": 55}}).encode()
-                self.send_response(200)
-                self.send_header("Content-Type", "application/json")
-                self.send_header("Content-Length", str(len(data)))
-                self.end_headers()
-                self.wfile.write(data)
-
-        self.server = ThreadingHTTPServer(("127.0.0.1", 0), H)
-        self.url = f"http://127.0.0.1:{self.server.server_address[1]}/v1"
-        threading.Thread(target=self.server.serve_forever, daemon=True).start()
-
-    def close(self):
-        self.server.shutdown()
-        self.server.server_close()
-
-
 def answer(cmd, objects=()):
     return json.dumps({"current_command": cmd, "next_command": 0, "explanation": "e",
                        "objects": [{"name": n, "bearing": b} for n, b in objects]})
@@ -135,37 +95,33 @@ def test_fpv_planner_with_a_vlm(env_and_episodes):
 
     env, eps = env_and_episodes
     cmds = CommandSet.default()
-    srv = ScriptedOpenAI([answer(42), answer(4, [("Chair", 30)]), answer(4), answer(0)])
-    try:
-        planner = FPVPlanner(make_client("openai", "m", base_url=srv.url), cmds)
+    with scripted_openai([answer(42), answer(4, [("Chair", 30)]), answer(4), answer(0)]) as srv:
+        planner = FPVPlanner(make_client("openai", "m", base_url=srv.url + "/v1"), cmds)
         r = run_episode(env, planner, eps[0], cmds, max_steps=6)
-    finally:
-        srv.close()
     assert [s.command for s in r.log] == [4, 4, 0] and r.done_issued
     assert r.input_tokens == 4 * 50  # the repaired first step cost two calls
     assert r.log[0].objects == {"Chair": 30.0}
-    repair = srv.requests[1]["messages"][-1]["content"]
+    assert all(q.path == "/v1/chat/completions" for q in srv.requests)
+    repair = srv.requests[1].body["messages"][-1]["content"]
     assert "42" in json.dumps(repair)
-    live = srv.requests[0]["messages"][-1]["content"]
+    live = srv.requests[0].body["messages"][-1]["content"]
     assert sum(p.get("type") == "image_url" for p in live) == 1
     assert eps[0].target in json.dumps(live)
 
-    bad = ScriptedOpenAI([answer(77)])
-    try:
-        planner = FPVPlanner(make_client("openai", "m", base_url=bad.url, max_repairs=1), cmds)
+    with scripted_openai([answer(77)]) as bad:
+        planner = FPVPlanner(make_client("openai", "m", base_url=bad.url + "/v1",
+                                         max_repairs=1), cmds)
         r = run_episode(env, planner, eps[0], cmds, max_steps=2)
-    finally:
-        bad.close()
     assert r.steps == 2 and all("VLMBadAnswer" in s.error for s in r.log)
 
 
-def test_eval_fpv_offline_end_to_end(tmp_path):
+def test_eval_fpv_offline_end_to_end(tmp_path, run_cli):
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "select2plan.cli", "eval", "fpv", "--env", "offline",
-           "--episodes", "4", "--seed", "0", "--vlm", "oracle", "--out", str(out)]
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
-    assert r.returncode == 0, r.stderr
-    assert "ORACLE" in r.stderr
+    cmd = ["eval", "fpv", "--env", "offline", "--episodes", "4", "--seed", "0", "--vlm", "oracle",
+           "--out", str(out)]
+    r = run_cli(*cmd)
+    assert r.code == 0, r.err
+    assert "ORACLE" in r.err
     with open(out / "episodes.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 4
@@ -177,8 +133,9 @@ def test_eval_fpv_offline_end_to_end(tmp_path):
     assert s["sr"] == pytest.approx(sum(int(x["success"]) for x in rows) / 4)
     assert (out / "report.html").read_text().count("<h3>") == 4
     assert list((out / "frames").rglob("*.jpg"))
-    again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)  # resumes: no work
-    assert again.returncode == 0 and json.loads(again.stdout)["sr"] == s["sr"]
+    assert json.loads(r.out)["sr"] == s["sr"]  # stdout: the one JSON document
+    again = run_cli(*cmd)  # resumes: no work
+    assert again.code == 0 and json.loads(again.out)["sr"] == s["sr"]
     assert s["rows"] == 4 and s["failed_rows"] == sum(
         int(x["planner_failed_steps"]) > 0 for x in rows)
     # compare: the markdown table and a real HTML table + chart for FPV runs
@@ -198,17 +155,17 @@ def test_eval_fpv_offline_end_to_end(tmp_path):
     assert page.count('class="bar"') == 4 and page.count('class="axis"') == 2  # SR, SPL x 2
 
 
-def test_record_fpv_stores_each_step(tmp_path):
+def test_record_fpv_stores_each_step(tmp_path, run_cli, monkeypatch):
     from select2plan.memory import ExperientialMemory
 
     mem = tmp_path / "mem"
-    cmd = [sys.executable, "-m", "select2plan.cli", "record", "fpv", "--memory", str(mem),
-           "--out", str(tmp_path / "rec")]
+    cmd = ["record", "fpv", "--memory", str(mem), "--out", str(tmp_path / "rec")]
     typed = "5\nturn toward the counter\nbanana\n4\nstraight on\n0\nthere it is\n"
-    r = subprocess.run(cmd, input=typed, capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr
-    assert "not a command: 'banana'" in r.stderr  # prose on stderr, the JSON on stdout
-    assert json.loads(r.stdout)["stored"] == 3
+    monkeypatch.setattr("sys.stdin", io.StringIO(typed))
+    r = run_cli(*cmd)
+    assert r.code == 0, r.err
+    assert "not a command: 'banana'" in r.err  # prose on stderr, the JSON on stdout
+    assert json.loads(r.out)["stored"] == 3
     assert (tmp_path / "rec" / "current.png").stat().st_size > 0
     with ExperientialMemory.open(mem) as m:
         recs = list(m.records())
@@ -218,9 +175,10 @@ def test_record_fpv_stores_each_step(tmp_path):
                                                  "there it is"]
         assert all(x.setting == "fpv" and x.annotated_image for x in recs)
     # input ending mid-episode keeps the steps typed so far; a second episode adds to the memory
-    r = subprocess.run([*cmd, "--episode", "1"], input="4\nahead\n4\n", capture_output=True,
-                       text=True, timeout=300)
-    assert r.returncode == 0, r.stderr
+    monkeypatch.setattr("sys.stdin", io.StringIO("4\nahead\n4\n"))
+    r = run_cli(*cmd, "--episode", "1")
+    assert r.code == 0, r.err
+    json.loads(r.out)  # one JSON document
     with ExperientialMemory.open(mem) as m:
         assert len(m) == 4 and m.get(3).answer == {
             "current_command": 4, "next_command": 0, "objects": m.get(3).answer["objects"],

@@ -79,18 +79,9 @@ def test_summary_mean_and_spread():
 
 
 @pytest.fixture(scope="module")
-def dataset(tmp_path_factory):
-    from select2plan.cli import main
-
-    out = tmp_path_factory.mktemp("eval") / "tpv"
-    assert main(["synth", "tpv", "--frames", "4", "--rooms", "2", "--cameras", "1",
-                 "--out", str(out)]) == 0
-    return out
-
-
-def cli(*args, **kw):
-    return subprocess.run([sys.executable, "-m", "select2plan.cli", *args], capture_output=True,
-                          text=True, **kw)
+def dataset(tpv_dataset_dir):
+    """The session's dataset: `synth tpv --frames 4 --rooms 2 --cameras 1`, 8 frames."""
+    return tpv_dataset_dir
 
 
 def read_csv(path):
@@ -159,13 +150,13 @@ def geometric(run):
     return GeometricPlanner()
 
 
-def test_eval_geometric_writes_the_contract(dataset, tmp_path):
+def test_eval_geometric_writes_the_contract(dataset, tmp_path, run_cli):
     from select2plan.eval import EvalError, compare, compare_html
 
     out = tmp_path / "run"
-    r = cli("eval", "tpv", str(dataset), "--runs", "2", "--out", str(out), "--scenario", "A")
-    assert r.returncode == 0, r.stderr
-    assert "geometric fallback" in r.stderr
+    r = run_cli("eval", "tpv", str(dataset), "--runs", "2", "--out", str(out), "--scenario", "A")
+    assert r.code == 0, r.err
+    assert "geometric fallback" in r.err
     rows = read_csv(out / "frames.csv")
     assert len(rows) == 2 * 8
     for col in ("run", "frame_id", "predicted", "ground_truth", "dangerous_labels", "crossed",
@@ -179,6 +170,7 @@ def test_eval_geometric_writes_the_contract(dataset, tmp_path):
             trajectory_score(pred, gt, dang, crossed=row["crossed"] == "1"))
         assert int(row["d"]) == dangerous_selected(pred, dang, crossed=row["crossed"] == "1")
     summary = json.loads((out / "summary.json").read_text())
+    assert json.loads(r.out) == summary  # stdout: the one JSON document
     assert summary["runs"] == 2 and summary["n"] == 8
     for k in range(2):
         assert summary["ts_total"][k] == pytest.approx(
@@ -448,23 +440,22 @@ def test_bad_records_are_skipped_by_name_or_refused(dataset, tmp_path):
                       on_bad_record="refuse")
 
 
-def test_eval_with_a_vlm_uses_leave_one_out_retrieval(dataset, tmp_path):
+def test_eval_with_a_vlm_uses_leave_one_out_retrieval(dataset, tpv_memory_dir, tmp_path,
+                                                       run_cli):
     """Scenario D through the real OpenAI-compatible client against a loopback stub: the
     examples never come from the frame's own room, and never are the frame itself."""
-    from test_planner_tpv import VLMStub
+    from stubs import VLMStub
 
-    mem = tmp_path / "mem"
-    assert cli("memory", "build", "--from-dataset", str(dataset), "--embedder", "classical",
-               "--out", str(mem)).returncode == 0
-    stub = VLMStub()
-    try:
-        out = tmp_path / "run"
-        r = cli("eval", "tpv", str(dataset), "--memory", str(mem), "--scenario", "D", "--runs",
-                "1", "--vlm", "openai", "--model", "m", "--base-url", stub.url + "/v1", "--k",
-                "3", "--out", str(out), "--cache", str(tmp_path / "cache"))
-        assert r.returncode == 0, r.stderr
-    finally:
-        stub.close()
+    mem = tpv_memory_dir  # `memory build --from-dataset` of this dataset, classical
+    out = tmp_path / "run"
+    with VLMStub() as stub:
+        r = run_cli("eval", "tpv", str(dataset), "--memory", str(mem), "--scenario", "D",
+                    "--runs", "1", "--vlm", "openai", "--model", "m", "--base-url",
+                    stub.url + "/v1", "--k", "3", "--out", str(out), "--cache",
+                    str(tmp_path / "cache"))
+        assert r.code == 0, r.err
+        assert len(stub.requests) == 8 and all(q.path == "/v1/chat/completions"
+                                               for q in stub.requests)
     rows = [json.loads(x) for x in (out / "results.jsonl").read_text().splitlines()]
     assert len(rows) == 8 and all(x["predicted"] == [1] for x in rows)
     for x in rows:

@@ -257,13 +257,9 @@ def test_an_interrupted_append_leaves_the_committed_store(tmp_path, mem):
 
 
 @pytest.fixture(scope="module")
-def dataset(tmp_path_factory):
-    from select2plan.cli import main
-
-    out = tmp_path_factory.mktemp("ds") / "tpv"
-    assert main(["synth", "tpv", "--frames", "6", "--rooms", "2", "--cameras", "1",
-                 "--out", str(out)]) == 0
-    return out
+def dataset(tpv_dataset_dir):
+    """The session's dataset: `synth tpv --frames 4 --rooms 2 --cameras 1`, 8 frames."""
+    return tpv_dataset_dir
 
 
 def test_import_tpv_dataset(dataset, tmp_path):
@@ -368,40 +364,34 @@ def test_import_human_traversal(tmp_path, dataset):
         list(importers.records_from_human_traversal(video, tmp_path / "track.csv", mask_file))
 
 
-def run_cli(*args: str, **kw) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "select2plan.cli", *args], capture_output=True,
-                          text=True, **kw)
-
-
-def test_cli_build_info_query(dataset, tmp_path):
+def test_cli_build_info_query(dataset, tmp_path, run_cli):
     out = tmp_path / "mem"
     r = run_cli("memory", "build", "--from-dataset", str(dataset), "--embedder", "classical",
                 "--out", str(out))
-    assert r.returncode == 0, r.stderr
-    assert "offline fallback" in r.stderr
-    assert json.loads(r.stdout)["added"] == 12
+    assert r.code == 0, r.err
+    assert "offline fallback" in r.err
+    assert json.loads(r.out)["added"] == 8
     r = run_cli("memory", "build", "--from-dataset", str(dataset), "--embedder", "classical",
                 "--out", str(out))
-    assert json.loads(r.stdout) == {"added": 0, "skipped": 12, "records": 12,
-                                    "memory": str(out)}
-    info = json.loads(run_cli("memory", "info", str(out)).stdout)
-    assert info["records"] == 12 and info["dim"] > 0 and "offline-fallback" in info["embedder"]
+    assert json.loads(r.out) == {"added": 0, "skipped": 8, "records": 8, "memory": str(out)}
+    info = json.loads(run_cli("memory", "info", str(out)).out)
+    assert info["records"] == 8 and info["dim"] > 0 and "offline-fallback" in info["embedder"]
     frame = next((dataset / "frames").iterdir())
     sheet = tmp_path / "sheet.png"
     r = run_cli("memory", "query", str(out), str(frame), "--k", "4", "--scenario", "D",
                 "--room", "synth0-room00", "--sheet", str(sheet))
-    assert r.returncode == 0, r.stderr
-    picks = json.loads(r.stdout)["picks"]
+    assert r.code == 0, r.err
+    picks = json.loads(r.out)["picks"]
     assert len(picks) == 4 and all(p["room"] != "synth0-room00" for p in picks)
     img = cv2.imread(str(sheet))
     assert img is not None and img.shape[1] >= 4 * 200
     # bad input exits 3 (a usage error 2) with a message naming the problem
     r = run_cli("memory", "info", str(tmp_path))
-    assert r.returncode == 3 and "is not an experiential memory" in r.stderr
+    assert r.code == 3 and "is not an experiential memory" in r.err
     r = run_cli("memory", "query", str(out), str(tmp_path / "none.png"))
-    assert r.returncode == 3 and "none.png" in r.stderr
+    assert r.code == 3 and "none.png" in r.err
     r = run_cli("memory", "build", "--out", str(out), "--embedder", "classical")
-    assert r.returncode == 2 and "exactly one of" in r.stderr
+    assert r.code == 2 and "exactly one of" in r.err
 
 
 def test_killing_a_build_never_corrupts_the_memory(dataset, tmp_path):

@@ -459,22 +459,16 @@ def test_a_large_export_is_split_into_bounded_requests(embedded, monkeypatch):
 
 
 @pytest.fixture(scope="module")
-def tpv_memory(tmp_path_factory):
-    """A memory built from a small synthetic TPV dataset (classical embedder, spec recorded),
-    and its export to a local Qdrant folder: (folder, qdrant spec, live frames)."""
-    from select2plan.embedders import get_embedder
-    from select2plan.envs import generate_frames, write_tpv_dataset
-    from select2plan.memory import importers
+def tpv_memory(tpv_memory_dir, tpv_qdrant):
+    """The session's memory of a small synthetic TPV dataset (classical embedder, spec
+    recorded; 8 records) and its local Qdrant export: (folder, qdrant spec, live frames of
+    another seed, so never in the memory)."""
+    from select2plan.envs import generate_frames
 
-    root = tmp_path_factory.mktemp("tpvmem")
-    write_tpv_dataset(root / "ds", generate_frames(8, 21, rooms=2, cameras=1))
-    emb = get_embedder("classical")
-    with ExperientialMemory.create(root / "mem", emb, spec="classical", durable=False) as m:
-        importers.build_memory(m, importers.records_from_tpv_dataset(root / "ds"), emb)
-        assert len(m) == 16
-        export_to_qdrant(m, root / "qdrant", "tpv")
+    with ExperientialMemory.open(tpv_memory_dir) as m:
+        assert len(m) == 8 and m.info()["embedder_spec"] == "classical"
     live = list(generate_frames(2, 99, rooms=1, cameras=1))
-    return str(root / "mem"), f"qdrant:{root / 'qdrant'}/tpv", live
+    return str(tpv_memory_dir), tpv_qdrant, live
 
 
 def _inp(f):
@@ -573,7 +567,7 @@ def test_open_retriever_refuses_bad_specs(tpv_memory, tmp_path):
             assert len(r) == 1
     # the folder is free again after every refusal (nothing left open)
     with open_retriever(spec) as q:
-        assert len(q) == 16
+        assert len(q) == 8
 
 
 def test_open_retriever_on_an_unreachable_server():

@@ -97,11 +97,15 @@ def test_cli_reports_bad_arguments(tmp_path, capsys):
         assert e.value.code == 2 and message in capsys.readouterr().err
 
 
-def test_the_console_script_is_the_cli_package():
-    """`select2plan` (pyproject's [project.scripts]) and `python -m select2plan.cli` both run
-    select2plan.cli:main."""
+def test_the_console_script_is_the_cli_package(monkeypatch, capsys):
+    """`select2plan` (pyproject's [project.scripts], the installed script: the suite's one run
+    of it as a process) and `python -m select2plan.cli` both run select2plan.cli:main."""
+    import runpy
+    import shutil
     import tomllib
     from pathlib import Path
+
+    import pytest
 
     import select2plan.cli
 
@@ -109,9 +113,21 @@ def test_the_console_script_is_the_cli_package():
     assert meta["project"]["scripts"] == {"select2plan": "select2plan.cli:main"}
     assert "tqdm" in " ".join(meta["project"]["dependencies"])
     assert callable(select2plan.cli.main)
-    r = subprocess.run([sys.executable, "-m", "select2plan.cli", "--help"], capture_output=True,
-                       text=True, check=True)
+    script = Path(sys.executable).parent / "select2plan"  # beside this interpreter
+    if not script.exists():
+        script = Path(shutil.which("select2plan") or "select2plan")
+    r = subprocess.run([str(script), "--help"], capture_output=True, text=True, check=True)
     assert "Exit codes:" in r.stdout and r.stderr == ""
+    bad = subprocess.run([str(script), "memory", "info", "/nonexistent/memory"],
+                         capture_output=True, text=True)
+    assert bad.returncode == 3 and bad.stdout == "" and "/nonexistent/memory" in bad.stderr
+    assert "Traceback" not in bad.stderr  # the script's exit status is main()'s return value
+    capsys.readouterr()
+    monkeypatch.setattr(sys, "argv", ["select2plan", "--help"])
+    monkeypatch.delitem(sys.modules, "select2plan.cli.__main__", raising=False)  # run it afresh
+    with pytest.raises(SystemExit) as e:  # `python -m select2plan.cli`, in this process
+        runpy.run_module("select2plan.cli", run_name="__main__")
+    assert e.value.code == 0 and "Exit codes:" in capsys.readouterr().out
 
 
 def test_type_stubs_match_the_native_module():

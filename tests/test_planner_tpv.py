@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 
 from select2plan import floor_clearance
-from select2plan.envs import generate_frames
 from select2plan.planners import GeometricPlanner, TPVInput
 from select2plan.prompts import (
     TPV_ANSWER_SCHEMA,
@@ -23,8 +22,9 @@ from select2plan.vlm.base import Conversation, ImagePart, Turn
 
 
 @pytest.fixture(scope="module")
-def frames():
-    return list(generate_frames(4, 3, rooms=1, cameras=1))
+def frames(synthetic_frames):
+    """Four frames of one room (the session's synthetic room 0)."""
+    return synthetic_frames[:4]
 
 
 def inp_of(f) -> TPVInput:
@@ -114,19 +114,9 @@ def test_geometric_fallback_plans_a_safe_path(frames):
 # ---- the CLI, in process ------------------------------------------------------------------------
 
 
-def run_cli(capsys, *args: str) -> tuple[int, str, str]:
-    """``select2plan *args`` in this process: (exit code, stdout, stderr)."""
-    from select2plan.cli import main
-
-    capsys.readouterr()  # drop what came before
-    code = main(list(args))
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def test_demo_with_the_geometric_fallback(tmp_path, capsys):
+def test_demo_with_the_geometric_fallback(tmp_path, run_cli):
     out = tmp_path / "demo"
-    code, stdout, stderr = run_cli(capsys, "demo", "--out", str(out))
+    code, stdout, stderr = run_cli("demo", "--out", str(out))
     assert code == 0, stderr
     assert "GEOMETRIC FALLBACK" in stderr.splitlines()[0] and "no VLM" in stderr
     summary = json.loads(stdout)  # the one JSON document on stdout
@@ -144,95 +134,35 @@ def test_demo_with_the_geometric_fallback(tmp_path, capsys):
     assert "[4/5] closed loop" in stderr  # the stage lines
 
 
-# ---- the demo with a VLM: real SDK clients against a loopback stub ----------------------------
-
-import threading  # noqa: E402
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer  # noqa: E402
+# ---- the demo with a VLM: real SDK clients against a loopback stub (conftest's vlm_stub) ------
 
 
-class VLMStub:
-    """A Gemini / OpenAI-compatible server on 127.0.0.1 that answers with label 1 (drawn in
-    every frame with keypoints) unless told to answer malformed text, or to fail every request
-    with an HTTP ``status`` (e.g. 401, 500)."""
+@pytest.fixture(scope="module")
+def demo_memory(tmp_path_factory):
+    """The memory the demo builds of its experiences (one geometric run per module), for the
+    VLM demos' ``--memory``; the geometric and the Swin demo tests build their own."""
+    from select2plan.cli import main
 
-    def __init__(self, malformed: int = 0, status: int = 200) -> None:
-        self.requests: list[tuple[str, dict]] = []
-        self.malformed = malformed  # how many answers to botch (-1: all)
-        self.status = status
-        stub = self
-
-        class Handler(BaseHTTPRequestHandler):
-            def log_message(self, *a):  # quiet
-                pass
-
-            def do_POST(self):
-                body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
-                stub.requests.append((self.path, body))
-                if stub.status != 200:
-                    err = json.dumps({"error": {"message": f"stub: HTTP {stub.status}",
-                                                "code": stub.status}}).encode()
-                    self.send_response(stub.status)
-                    self.send_header("Content-Type", "application/json")
-                    self.send_header("Content-Length", str(len(err)))
-                    self.end_headers()
-                    self.wfile.write(err)
-                    return
-                bad = stub.malformed != 0
-                if stub.malformed > 0:
-                    stub.malformed -= 1
-                text = "Sure! labels are one, I think" if bad else json.dumps(
-                    {"labels": [1], "dangerous": [], "explanation": "stub: toward 1"})
-                if "generateContent" in self.path:
-                    out = {"candidates": [{"content": {"role": "model", "parts": [{"text": text}]},
-                                           "finishReason": "STOP"}],
-                           "usageMetadata": {"promptTokenCount": 100, "candidatesTokenCount": 7}}
-                else:
-                    out = {"id": "x", "object": "chat.completion", "created": 0,
-                           "model": body.get("model", "m"),
-                           "choices": [{"index": 0, "finish_reason": "stop",
-                                        "message": {"role": "assistant", "content": text}}],
-                           "usage": {"prompt_tokens": 100, "completion_tokens": 7,
-                                     "total_tokens": 107}}
-                data = json.dumps(out).encode()
-                self.send_response(200)
-                self.send_header("Content-Type", "application/json")
-                self.send_header("Content-Length", str(len(data)))
-                self.end_headers()
-                self.wfile.write(data)
-
-        self.server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
-        self.url = f"http://127.0.0.1:{self.server.server_address[1]}"
-        self.thread = threading.Thread(target=self.server.serve_forever, daemon=True)
-        self.thread.start()
-
-    def close(self) -> None:
-        self.server.shutdown()
-        self.server.server_close()
+    out = tmp_path_factory.mktemp("demo-memory") / "demo"
+    assert main(["demo", "--out", str(out), "--max-plans", "1"]) == 0
+    return out / "memory"
 
 
 @pytest.fixture
-def vlm_stub():
-    stubs = []
-
-    def make(malformed: int = 0, status: int = 200) -> VLMStub:
-        s = VLMStub(malformed, status)
-        stubs.append(s)
-        return s
-
-    yield make
-    for s in stubs:
-        s.close()
-
-
-@pytest.fixture
-def run_demo(capsys, monkeypatch):
-    """``select2plan demo --out OUT --max-plans 3 ...`` in process, with a Gemini key set."""
+def run_demo(run_cli, monkeypatch, demo_memory):
+    """``select2plan demo --out OUT --max-plans 3 [--memory DEMO_MEMORY] ...`` in process, with
+    a Gemini key set; ``build=True`` lets the demo build its own memory."""
     monkeypatch.setenv("GEMINI_API_KEY", "dummy-key")
 
-    def run(out, *args: str) -> tuple[int, dict, str]:
-        code, stdout, stderr = run_cli(capsys, "demo", "--out", str(out), "--max-plans", "3",
+    def run(out, *args: str, build: bool = False) -> tuple[int, dict, str]:
+        memory = [] if build else ["--memory", str(demo_memory)]
+        code, stdout, stderr = run_cli("demo", "--out", str(out), "--max-plans", "3", *memory,
                                        *args)
-        return code, (json.loads(stdout) if stdout else {}), stderr
+        summary = json.loads(stdout) if stdout else {}
+        if code in (0, 1) and not build:
+            assert summary["memory"]["records"] == 12  # the demo's own experiences
+            assert "experiences: none generated" in stderr
+        return code, summary, stderr
 
     return run
 
@@ -246,8 +176,9 @@ def test_demo_with_gemini_against_a_stub(tmp_path, vlm_stub, run_demo):
     assert plan["labels"] == [1] and plan["explanation"] == "stub: toward 1"  # the stub's answer
     assert plan["usage"]["input_tokens"] == 100 and len(plan["retrieved"]) >= 1
     assert s.requests
-    for path, body in s.requests:
-        assert path == "/v1beta/models/gemini-2.5-flash:generateContent"
+    for req in s.requests:
+        body = req.body
+        assert req.path == "/v1beta/models/gemini-2.5-flash:generateContent"
         roles = [c["role"] for c in body["contents"]]
         assert roles[0] == roles[-1] == "user" and len(roles) % 2 == 1
         assert all(a != b for a, b in zip(roles, roles[1:], strict=False))
@@ -260,7 +191,7 @@ def test_demo_with_gemini_against_a_stub(tmp_path, vlm_stub, run_demo):
         assert gc["responseMimeType"] == "application/json"
         assert gc["responseJsonSchema"]["required"] == ["labels", "dangerous", "explanation"]
         assert "CCTV" in body["systemInstruction"]["parts"][0]["text"]
-    first = s.requests[0][1]["contents"]
+    first = s.requests[0].body["contents"]
     assert len(first) == 2 * len(plan["retrieved"]) + 1  # k examples, then the live frame
     assert len(plan["retrieved"]) == 10  # k = 10 (the paper), as in every command
     tr = json.loads((tmp_path / "g" / "transcript.json").read_text())
@@ -274,8 +205,9 @@ def test_demo_with_openai_compatible_against_a_stub(tmp_path, vlm_stub, run_demo
     assert code == 0, stderr
     plan = summary["first_plan"]
     assert plan["labels"] == [1] and plan["planner"] == "select2plan:local-vlm"
-    for path, body in s.requests:
-        assert path == "/v1/chat/completions" and body["model"] == "local-vlm"
+    for req in s.requests:
+        body = req.body
+        assert req.path == "/v1/chat/completions" and body["model"] == "local-vlm"
         roles = [m["role"] for m in body["messages"]]
         assert roles[0] == "system" and roles[1] == roles[-1] == "user"
         assert all(a != b for a, b in zip(roles[1:], roles[2:], strict=False))
@@ -293,7 +225,7 @@ def test_malformed_answers_are_repaired_or_reported(tmp_path, vlm_stub, run_demo
     assert code == 0, stderr
     plan = summary["first_plan"]
     assert plan["labels"] == [1] and plan["error"] is None
-    repair = s.requests[1][1]["contents"]
+    repair = s.requests[1].body["contents"]
     assert repair[-2]["role"] == "model" and "labels are one" in repair[-2]["parts"][0]["text"]
     assert "not valid" in repair[-1]["parts"][0]["text"]
 
@@ -306,7 +238,7 @@ def test_malformed_answers_are_repaired_or_reported(tmp_path, vlm_stub, run_demo
     assert "VLMBadAnswer" in (tmp_path / "bad" / "index.html").read_text()
 
 
-def test_cli_plan_tpv(tmp_path, frames, vlm_stub, capsys):
+def test_cli_plan_tpv(tmp_path, frames, vlm_stub, run_cli):
     import cv2
 
     f = next(fr for fr in frames if GeometricPlanner().plan(inp_of(fr)).labels)
@@ -315,24 +247,23 @@ def test_cli_plan_tpv(tmp_path, frames, vlm_stub, capsys):
     base = ["plan", "tpv", str(tmp_path / "frame.png"), "--floor-mask",
             str(tmp_path / "floor.png"), "--robot", f"{f.robot.x},{f.robot.y}",
             "--goal", f"{f.goal.x},{f.goal.y},{f.goal.radius}"]
-    code, out, err = run_cli(capsys, *base, "--out", str(tmp_path / "geo"))
+    code, out, err = run_cli(*base, "--out", str(tmp_path / "geo"))
     assert code == 0, err
     plan = json.loads(out)
     assert plan["planner"] == "geometric-fallback" and plan["labels"]
     assert "geometric fallback" in err
     assert cv2.imread(str(tmp_path / "geo" / "annotated.png")).shape == f.image.shape
     s = vlm_stub()
-    code, out, err = run_cli(capsys, *base, "--vlm", "openai", "--model", "m", "--base-url",
+    code, out, err = run_cli(*base, "--vlm", "openai", "--model", "m", "--base-url",
                              s.url + "/v1", "--out", str(tmp_path / "vlm"))
     assert code == 0, err
     assert json.loads(out)["labels"] == [1] and len(s.requests) == 1
     assert json.loads((tmp_path / "vlm" / "transcript.json").read_text())["reply"]
-    with pytest.raises(SystemExit) as e:  # a malformed --goal is a usage error
-        run_cli(capsys, *base[:-2], "--goal", "1,2,3,4")
-    assert e.value.code == 2 and "--goal" in capsys.readouterr().err
-    code, out, err = run_cli(capsys, *base, "--vlm", "openai", "--model", "m")
+    code, out, err = run_cli(*base[:-2], "--goal", "1,2,3,4")  # argparse: a usage error
+    assert code == 2 and "--goal" in err and out == ""
+    code, out, err = run_cli(*base, "--vlm", "openai", "--model", "m")
     assert code == 2 and "--base-url" in err and out == ""
-    code, out, err = run_cli(capsys, *base, "--vlm", "openai", "--base-url", s.url + "/v1")
+    code, out, err = run_cli(*base, "--vlm", "openai", "--base-url", s.url + "/v1")
     assert code == 2 and "--model" in err and "gemini" not in err  # never the Gemini id
 
 
@@ -366,7 +297,7 @@ def test_demo_with_a_swin_memory(tmp_path, run_demo, monkeypatch):
     SwinModel(SwinConfig(image_size=32, patch_size=2, embed_dim=16, depths=[1, 2, 1],
                          num_heads=[2, 2, 4], window_size=2)).save_pretrained(model_dir)
     ViTImageProcessor(size={"height": 32, "width": 32}).save_pretrained(model_dir)
-    code, summary, err = run_demo(tmp_path / "s", "--embedder", f"swin:{model_dir}")
+    code, summary, err = run_demo(tmp_path / "s", "--embedder", f"swin:{model_dir}", build=True)
     assert code == 0, err
     assert "offline fallback" not in err
     assert summary["memory"]["embedder"].startswith("swin:tiny-swin@")

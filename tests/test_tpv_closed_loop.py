@@ -10,7 +10,6 @@ import pytest
 from select2plan.envs import (
     ClosedLoopRun,
     draw_closed_loop,
-    generate_frames,
     generate_scene,
     oracle_planner,
     run_closed_loop,
@@ -42,8 +41,10 @@ class LabelPlanner:
 
 
 @pytest.fixture(scope="module")
-def world():
-    frames = list(generate_frames(3, 0, rooms=1, cameras=1))
+def world(synthetic_frames):
+    """Room 0 of seed 0 and its first three frames (the session's, read-only)."""
+    frames = list(synthetic_frames[:3])
+    assert {f.room for f in frames} == {"synth0-room00"}
     return generate_scene(0, 0, 0), frames
 
 

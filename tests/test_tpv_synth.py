@@ -13,9 +13,10 @@ from select2plan.keypoints import KeypointParams, Keypoints
 
 
 @pytest.fixture(scope="module")
-def frames():
-    """Frames from two seeds, 2 rooms x 1 camera each (one room of seed 1 is an L)."""
-    return [*ts.generate_frames(3, 0, rooms=2, cameras=1),
+def frames(synthetic_frames):
+    """Frames from two seeds, 2 rooms x 1 camera each (one room of seed 1 is an L): seed 0's
+    are the session's (frames 0-2 of each room), seed 1's generated here."""
+    return [*synthetic_frames[:3], *synthetic_frames[4:7],
             *ts.generate_frames(2, 1, rooms=2, cameras=1)]
 
 

@@ -12,17 +12,14 @@ import json
 import os
 import subprocess
 import sys
-import threading
 import time
-from collections import deque
-from dataclasses import dataclass, field
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from typing import Any
 
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from stubs import LoopbackServer, Reply, gemini_answer, gemini_error, openai_answer, openai_error
 
 from select2plan.vlm import (
     REPAIR_PROMPT,
@@ -58,82 +55,13 @@ GOOD_DATA = {"labels": [3, 7, 12], "explanation": "around the chair"}
 
 
 # ---------------------------------------------------------------------------------------------
-# The loopback stub
-
-
-@dataclass
-class Reply:
-    """One scripted answer of the stub: a status, a JSON body, headers; or a hang."""
-
-    status: int = 200
-    body: Any = None
-    headers: dict[str, str] = field(default_factory=dict)
-    hang: bool = False
-
-
-class Stub:
-    """A ThreadingHTTPServer on 127.0.0.1 (port 0) answering POSTs from a script."""
-
-    def __init__(self) -> None:
-        self.requests: list[dict[str, Any]] = []
-        self.script: deque[Reply] = deque()
-        self.default: Reply | None = None
-        self.release = threading.Event()
-        self.lock = threading.Lock()
-        stub = self
-
-        class Handler(BaseHTTPRequestHandler):
-            def do_POST(self) -> None:  # noqa: N802 (http.server's name)
-                n = int(self.headers.get("content-length") or 0)
-                raw = self.rfile.read(n)
-                with stub.lock:
-                    stub.requests.append({"path": self.path,
-                                          "headers": {k.lower(): v for k, v in
-                                                      self.headers.items()},
-                                          "json": json.loads(raw) if raw else None})
-                    reply = stub.script.popleft() if stub.script else stub.default
-                if reply is None:
-                    reply = Reply(500, {"error": {"code": 500, "message": "no script"}})
-                if reply.hang:
-                    stub.release.wait(10)
-                    return
-                data = json.dumps(reply.body).encode()
-                try:
-                    self.send_response(reply.status)
-                    self.send_header("content-type", "application/json")
-                    self.send_header("content-length", str(len(data)))
-                    for k, v in reply.headers.items():
-                        self.send_header(k, v)
-                    self.end_headers()
-                    self.wfile.write(data)
-                except OSError:
-                    pass
-
-            def log_message(self, *args: Any) -> None:
-                pass
-
-        self.server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
-        self.server.daemon_threads = True
-        self.url = f"http://127.0.0.1:{self.server.server_address[1]}"
-        self.thread = threading.Thread(target=self.server.serve_forever,
-                                       kwargs={"poll_interval": 0.05}, daemon=True)
-        self.thread.start()
-
-    def push(self, *replies: Reply) -> None:
-        self.script.extend(replies)
-
-    def close(self) -> None:
-        self.release.set()
-        self.server.shutdown()
-        self.server.server_close()
-        self.thread.join(5)
+# The loopback stub (tests/stubs.py)
 
 
 @pytest.fixture
 def stub():
-    s = Stub()
-    yield s
-    s.close()
+    with LoopbackServer() as s:
+        yield s
 
 
 @pytest.fixture(autouse=True)
@@ -177,25 +105,12 @@ class Gemini:
 
     @staticmethod
     def answer(text: str, tin: int = 120, tout: int = 30, thoughts: int = 0) -> Reply:
-        usage = {"promptTokenCount": tin, "candidatesTokenCount": tout,
-                 "totalTokenCount": tin + tout + thoughts}
-        if thoughts:
-            usage["thoughtsTokenCount"] = thoughts
-        return Reply(200, {"candidates": [{"content": {"role": "model",
-                                                       "parts": [{"text": text}]},
-                                           "finishReason": "STOP", "index": 0}],
-                           "usageMetadata": usage, "modelVersion": MODEL_G})
+        return gemini_answer(text, tin=tin, tout=tout, thoughts=thoughts, model=MODEL_G)
 
     @staticmethod
-    def error(status: int, headers: dict[str, str] | None = None,
+    def error(status: int, retry_after: str | None = None,
               details: list[Any] | None = None) -> Reply:
-        names = {429: "RESOURCE_EXHAUSTED", 500: "INTERNAL", 503: "UNAVAILABLE",
-                 400: "INVALID_ARGUMENT"}
-        err: dict[str, Any] = {"code": status, "message": f"stub {status}",
-                               "status": names.get(status, "UNKNOWN")}
-        if details:
-            err["details"] = details
-        return Reply(status, {"error": err}, headers or {})
+        return gemini_error(status, retry_after=retry_after, details=details)
 
     @staticmethod
     def turns(req: dict[str, Any]) -> list[tuple[str, str, list[tuple[str, bytes]]]]:
@@ -233,18 +148,12 @@ class OpenAI:
 
     @staticmethod
     def answer(text: str, tin: int = 120, tout: int = 30, thoughts: int = 0) -> Reply:
-        return Reply(200, {"id": "chatcmpl-1", "object": "chat.completion", "created": 0,
-                           "model": MODEL_O,
-                           "choices": [{"index": 0, "finish_reason": "stop",
-                                        "message": {"role": "assistant", "content": text}}],
-                           "usage": {"prompt_tokens": tin, "completion_tokens": tout + thoughts,
-                                     "total_tokens": tin + tout + thoughts}})
+        return openai_answer(text, tin=tin, tout=tout + thoughts, model=MODEL_O)
 
     @staticmethod
-    def error(status: int, headers: dict[str, str] | None = None,
+    def error(status: int, retry_after: str | None = None,
               details: list[Any] | None = None) -> Reply:
-        return Reply(status, {"error": {"message": f"stub {status}", "type": "server_error",
-                                        "code": status}}, headers or {})
+        return openai_error(status, retry_after=retry_after)
 
     @staticmethod
     def turns(req: dict[str, Any]) -> list[tuple[str, str, list[tuple[str, bytes]]]]:
@@ -325,8 +234,8 @@ def test_request_shape_and_good_answer(stub, prov):
     assert reply.latency_s >= 0
 
     [req] = stub.requests
-    assert req["path"] == prov.path
-    body = req["json"]
+    assert req.path == prov.path
+    body = req.body
     turns = prov.turns(body)
     roles = [r for r, _, _ in turns]
     assert roles == ["user", "model", "user", "model", "user"]
@@ -341,7 +250,7 @@ def test_request_shape_and_good_answer(stub, prov):
     assert schema == SCHEMA
     assert temperature == 0.25
     if prov is Gemini:
-        assert req["headers"]["x-goog-api-key"] == "test-dummy-key"
+        assert req.headers["x-goog-api-key"] == "test-dummy-key"
         assert body["generationConfig"]["maxOutputTokens"] == 8192
     else:
         assert body["model"] == MODEL_O
@@ -351,7 +260,7 @@ def test_request_shape_and_good_answer(stub, prov):
         assert body["response_format"]["json_schema"]["name"] == "answer"
         assert body["response_format"]["json_schema"]["strict"] is False
         assert body["max_tokens"] == 2048
-        assert req["headers"]["authorization"] == "Bearer EMPTY"
+        assert req.headers["authorization"] == "Bearer EMPTY"
 
 
 def test_gemini_thinking_tokens_count_as_output(stub):
@@ -382,7 +291,7 @@ def test_malformed_then_repaired(stub, prov):
     assert (reply.usage.input_tokens, reply.usage.output_tokens) == (250, 30)
     assert reply.usage.cost_usd == pytest.approx(280 / 1e6)
 
-    first, second = (prov.turns(r["json"]) for r in stub.requests)
+    first, second = (prov.turns(r.body) for r in stub.requests)
     assert [r for r, _, _ in first] == ["user"]
     assert [r for r, _, _ in second] == ["user", "model", "user"]
     assert second[0] == first[0]  # the original turn, image included, is resent unchanged
@@ -392,7 +301,7 @@ def test_malformed_then_repaired(stub, prov):
     assert "not closed" in repair
     assert repair.endswith("Answer again with only a JSON object that follows the schema.")
     assert second[2][2] == []  # no image in the repair turn
-    assert prov.system(stub.requests[1]["json"]) == "sys"
+    assert prov.system(stub.requests[1].body) == "sys"
 
 
 def test_validator_rejection_is_repaired(stub, prov):
@@ -405,7 +314,7 @@ def test_validator_rejection_is_repaired(stub, prov):
 
     reply = prov.client(stub.url).complete(simple_conversation(), validate=validate)
     assert reply.data == GOOD_DATA and reply.repairs == 1
-    repair = prov.turns(stub.requests[1]["json"])[-1][1]
+    repair = prov.turns(stub.requests[1].body)[-1][1]
     assert repair == REPAIR_PROMPT.format(reason="labels [99] do not exist in this frame")
 
 
@@ -413,7 +322,7 @@ def test_schema_violation_is_repaired(stub, prov):
     stub.push(prov.answer('{"explanation": "no labels"}'), prov.answer(GOOD))
     reply = prov.client(stub.url).complete(simple_conversation())
     assert reply.repairs == 1
-    assert "missing the required key 'labels'" in prov.turns(stub.requests[1]["json"])[-1][1]
+    assert "missing the required key 'labels'" in prov.turns(stub.requests[1].body)[-1][1]
 
 
 def test_always_malformed_raises_bad_answer(stub, prov):
@@ -427,7 +336,7 @@ def test_always_malformed_raises_bad_answer(stub, prov):
     assert ei.value.usage.calls == 3 and ei.value.usage.input_tokens == 30
     assert client.usage_total.calls == 3
     # each repair request carries the whole exchange so far
-    assert [r for r, _, _ in prov.turns(stub.requests[2]["json"])] == ["user", "model"] * 2 + [
+    assert [r for r, _, _ in prov.turns(stub.requests[2].body)] == ["user", "model"] * 2 + [
         "user"]
 
 
@@ -450,7 +359,7 @@ def _no_real_sleep(monkeypatch) -> None:
 
 
 def test_429_honours_retry_after(stub, prov, monkeypatch):
-    stub.push(prov.error(429, {"Retry-After": "1"}), prov.answer(GOOD))
+    stub.push(prov.error(429, retry_after="1"), prov.answer(GOOD))
     sleeps = Sleeps()
     client = prov.client(stub.url, sleep=sleeps)
     _no_real_sleep(monkeypatch)
@@ -458,12 +367,12 @@ def test_429_honours_retry_after(stub, prov, monkeypatch):
     assert reply.data == GOOD_DATA and reply.attempts == 2 and reply.usage.calls == 1
     assert sleeps == [pytest.approx(1.0)]
     assert len(stub.requests) == 2
-    assert stub.requests[0]["json"] == stub.requests[1]["json"]  # the same request again
+    assert stub.requests[0].body == stub.requests[1].body  # the same request again
 
 
 def test_429_retry_after_http_date(stub, prov, monkeypatch):
     when = time.strftime("%a, %d %b %Y %H:%M:%S GMT", time.gmtime(time.time() + 30))
-    stub.push(prov.error(429, {"Retry-After": when}), prov.answer(GOOD))
+    stub.push(prov.error(429, retry_after=when), prov.answer(GOOD))
     sleeps = Sleeps()
     prov.client(stub.url, sleep=sleeps).complete(simple_conversation())
     [s] = sleeps
@@ -518,7 +427,7 @@ def test_4xx_is_not_retried(stub, prov):
 
 
 def test_deadline_stops_retries(stub, prov):
-    stub.default = prov.error(429, {"Retry-After": "3600"})
+    stub.default = prov.error(429, retry_after="3600")
     sleeps = Sleeps()
     with pytest.raises(VLMRateLimited, match="deadline"):
         prov.client(stub.url, sleep=sleeps, deadline_s=60).complete(simple_conversation())
@@ -535,7 +444,7 @@ def test_timeout(stub, prov):
 
 
 def test_connection_refused(prov):
-    s = Stub()
+    s = LoopbackServer()
     url = s.url
     s.close()  # nothing listens there any more
     sleeps = Sleeps()
@@ -581,7 +490,7 @@ def test_cache_replays_offline_in_read_mode(stub, prov, tmp_path):
     prov.client(stub.url, cache=ResponseCache(tmp_path)).complete(simple_conversation())
     assert len(stub.requests) == 2
 
-    dead = Stub()
+    dead = LoopbackServer()
     dead_url = dead.url
     dead.close()
     replay = prov.client(dead_url, cache=ResponseCache(tmp_path, mode="read"))
