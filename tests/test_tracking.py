@@ -8,87 +8,15 @@ import numpy as np
 import pytest
 
 from select2plan import DifferentialDrive, PathTracker, Unicycle
+from select2plan.envs.tpv.pure_pursuit import (
+    PursuitLimits,
+    distance_to_polyline,
+    random_path,
+    run_pure_pursuit,
+)
 
 V_MAX, OMEGA_MAX, GOAL_TOL, DT = 0.5, 2.0, 0.05, 0.02
-
-
-def random_path(rng: np.random.Generator) -> tuple[np.ndarray, tuple[float, float, float]]:
-    """2-5 segments of 0.5-2 m, turns up to 120 degrees, start heading error up to 60."""
-    n = int(rng.integers(2, 6))
-    heading = rng.uniform(-math.pi, math.pi)
-    pts = [np.zeros(2)]
-    first = heading
-    for i in range(n):
-        if i:
-            heading += math.radians(rng.uniform(-120, 120))
-        pts.append(pts[-1] + rng.uniform(0.5, 2.0) * np.array([math.cos(heading),
-                                                               math.sin(heading)]))
-    start = (0.0, 0.0, first + math.radians(rng.uniform(-60, 60)))
-    return np.array(pts[1:]), start
-
-
-def distance_to_polyline(p: np.ndarray, poly: np.ndarray) -> np.ndarray:
-    """Distance of each point of p [T, 2] to the polyline [K, 2] (the error both trackers are
-    judged by; independent of what either tracker reports)."""
-    a, b = poly[:-1], poly[1:]
-    ab = b - a
-    t = np.clip(((p[:, None] - a[None]) * ab[None]).sum(-1) / (ab ** 2).sum(-1)[None], 0, 1)
-    proj = a[None] + t[..., None] * ab[None]
-    return np.sqrt(((p[:, None] - proj) ** 2).sum(-1)).min(1)
-
-
-class PurePursuit:
-    """Baseline: pure pursuit (Coulter, CMU-RI-TR-92-01, 1992) with look-ahead L along the path,
-    the same speed limits, the same turn-in-place and slow-down rules, the same goal test."""
-
-    def __init__(self, poly: np.ndarray, lookahead: float):
-        self.poly = poly
-        self.seg = np.diff(poly, axis=0)
-        self.len = np.hypot(*self.seg.T)
-        self.cum = np.concatenate([[0], np.cumsum(self.len)])
-        self.L = lookahead
-        self.s = 0.0  # progress along the path (monotone)
-
-    def _point_at(self, s: float) -> np.ndarray:
-        s = min(s, self.cum[-1])
-        i = min(int(np.searchsorted(self.cum, s, side="right")) - 1, len(self.len) - 1)
-        return self.poly[i] + (s - self.cum[i]) / self.len[i] * self.seg[i]
-
-    def step(self, x: float, y: float, th: float) -> tuple[float, float, bool]:
-        goal = self.poly[-1]
-        d_goal = math.hypot(goal[0] - x, goal[1] - y)
-        if d_goal <= GOAL_TOL:
-            return 0.0, 0.0, True
-        # progress = the nearest projection within 1 m ahead of the current progress
-        p, a = np.array([x, y]), self.poly[:-1]
-        t = np.clip(((p - a) * self.seg).sum(-1) / self.len ** 2, 0, 1)
-        d = np.hypot(*(a + t[:, None] * self.seg - p).T)
-        arc = self.cum[:-1] + t * self.len
-        ok = (arc >= self.s - 1e-9) & (arc <= self.s + 1.0)
-        if ok.any():
-            self.s = float(arc[np.flatnonzero(ok)[np.argmin(d[ok])]])
-        tx, ty = self._point_at(self.s + self.L)
-        alpha = math.atan2(ty - y, tx - x) - th
-        alpha = math.atan2(math.sin(alpha), math.cos(alpha))
-        ld = max(math.hypot(tx - x, ty - y), 1e-9)
-        v = V_MAX * max(0.0, math.cos(alpha)) * min(max(d_goal / 0.4, 0.15), 1.0)
-        omega = 2.0 * math.sin(alpha) / ld * max(v, 0.05 * V_MAX)
-        if math.cos(alpha) <= 0:
-            omega = math.copysign(OMEGA_MAX, alpha)
-        return v, float(np.clip(omega, -OMEGA_MAX, OMEGA_MAX)), False
-
-
-def run_pure_pursuit(poly, start, lookahead, max_steps=6000):
-    body = Unicycle(*start)
-    pp = PurePursuit(poly, lookahead)
-    poses = [body.pose]
-    for _ in range(max_steps):
-        v, w, done = pp.step(*body.pose)
-        if done:
-            return np.array(poses), True
-        body.step(v, w, DT)
-        poses.append(body.pose)
-    return np.array(poses), False
+LIMITS = PursuitLimits(V_MAX, OMEGA_MAX, GOAL_TOL, DT)
 
 
 def test_reaches_every_goal_and_beats_pure_pursuit():
@@ -109,7 +37,7 @@ def test_reaches_every_goal_and_beats_pure_pursuit():
         errs, all_done = [], True
         for wp, start in paths:
             poly = np.vstack([start[:2], wp])
-            poses, done = run_pure_pursuit(poly, start, lookahead)
+            poses, done = run_pure_pursuit(poly, start, lookahead, limits=LIMITS)
             all_done &= done
             errs.append(distance_to_polyline(poses[:, :2], poly).mean())
         if all_done and (pp_best is None or np.mean(errs) < pp_best[1]):
