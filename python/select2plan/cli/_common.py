@@ -268,6 +268,23 @@ def progress(label: str) -> Callable[[int, int | None], None]:
     return tqdm_progress(label)
 
 
+def read_image(path: str) -> Any:
+    """A BGR image; FileNotFoundError (exit 3) naming the file when it is missing or is not an
+    image (checked before OpenCV, which would print its own warning)."""
+    import os
+
+    from select2plan._deps import cv2_module
+
+    if not os.path.isfile(path):
+        raise FileNotFoundError(2, "no such image file", path)
+    cv2 = cv2_module()
+    image = cv2.imread(path, cv2.IMREAD_COLOR)
+    if image is None:
+        raise FileNotFoundError(2, "cannot read the image (not an image OpenCV can decode)",
+                                path)
+    return image
+
+
 __all__ = [
     "Command",
     "UsageError",
@@ -288,9 +305,11 @@ __all__ = [
     "note_embedder",
     "positive_float",
     "positive_int",
+    "read_image",
     "progress",
     "retrieval_config",
     "say",
     "unit_interval",
     "vlm_config",
 ]
+

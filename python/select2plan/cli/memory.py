@@ -15,6 +15,7 @@ from select2plan.cli._common import (
     positive_float,
     positive_int,
     progress,
+    read_image,
     retrieval_config,
     say,
 )
@@ -87,10 +88,7 @@ def memory_query(args: argparse.Namespace) -> int:
     from select2plan.memory.importers import retrieved_json
 
     cv2 = cv2_module()
-    image = cv2.imread(args.image, cv2.IMREAD_COLOR)
-    if image is None:
-        raise FileNotFoundError(2, "cannot read the image (missing, or not an image)",
-                                args.image)
+    image = read_image(args.image)
     cfg = retrieval_config(args)
     retriever = make_retriever(cfg)
     assert retriever is not None

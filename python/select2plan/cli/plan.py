@@ -16,23 +16,13 @@ from select2plan.cli._common import (
     emit,
     floats,
     note_embedder,
+    read_image,
     retrieval_config,
     say,
     vlm_config,
 )
 
 GEOMETRIC_NOTE = "planner: the geometric fallback (no VLM, a non-VLM baseline)"
-
-
-def read_image(path: str) -> Any:
-    """A BGR image; FileNotFoundError (exit 3) naming the file when it cannot be read."""
-    from select2plan._deps import cv2_module
-
-    cv2 = cv2_module()
-    image = cv2.imread(path, cv2.IMREAD_COLOR)
-    if image is None:
-        raise FileNotFoundError(2, "cannot read the image (missing, or not an image)", path)
-    return image
 
 
 def plan_tpv(args: argparse.Namespace) -> int:
