@@ -1,10 +1,12 @@
 //! Criterion benches of the TPV geometry core: concentric keypoints on a 1080p floor mask (with
-//! and without clearance), the full exact distance transform, and closed-loop tracking.
+//! and without clearance), the full exact distance transform, the geodesic cost-to-go (pixels
+//! and floor metres, with and without clearance), and closed-loop tracking.
 //!
 //! `cargo bench --bench geometry`
 
 use _core::{
-    concentric_keypoints, distance_transform, simulate, Mask, PathTracker, RingParams, TrackerGains,
+    concentric_keypoints, distance_transform, geodesic_distance, simulate, GeodesicParams, Mask,
+    PathTracker, RingParams, TrackerGains,
 };
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use std::hint::black_box;
@@ -75,6 +77,46 @@ fn bench_keypoints(c: &mut Criterion) {
     g.finish();
 }
 
+/// Image -> floor (metres) of a 90-degree camera 3 m up looking at a floor point 4 m ahead
+/// (`PinholeCamera.look_at([0, 0, 3], [0, 4, 0], hfov_deg=90, width=1920, height=1080)`): the
+/// floor rows of the mask span about 1.3 to 9.6 m.
+const FLOOR_H_1080P: [f64; 9] = [
+    2.077_562_326_869_807e-2,
+    0.0,
+    -1.993_421_052_631_579e1,
+    0.0,
+    -1.246_537_396_121_883_4e-2,
+    2.268_074_792_243_768e1,
+    0.0,
+    5.540_166_204_986_151e-3,
+    1.0,
+];
+
+fn bench_geodesic(c: &mut Criterion) {
+    let (m, h, w) = floor_1080p();
+    let mask = Mask::new(&m, h, w).unwrap();
+    let mut g = c.benchmark_group("geodesic_1080p");
+    g.throughput(Throughput::Elements((h * w) as u64));
+    g.sample_size(20);
+    let cases: [(&str, f64, Option<[f64; 9]>); 4] = [
+        ("pixels_clearance_0", 0.0, None),
+        ("pixels_clearance_20px", 20.0, None),
+        ("floor_clearance_0", 0.0, Some(FLOOR_H_1080P)),
+        ("floor_clearance_0.05m", 0.05, Some(FLOOR_H_1080P)),
+    ];
+    for (name, clearance, floor_homography) in cases {
+        let p = GeodesicParams {
+            goal: [960.0, 700.0],
+            clearance,
+            floor_homography,
+        };
+        g.bench_function(name, |b| {
+            b.iter(|| black_box(geodesic_distance(&mask, &p).unwrap()))
+        });
+    }
+    g.finish();
+}
+
 fn bench_tracking(c: &mut Criterion) {
     let wp = [[1.0, 0.0], [1.0, 1.0], [2.0, 1.0], [2.5, 0.2], [3.5, 0.5]];
     c.bench_function("track_zigzag_dt0.02", |b| {
@@ -85,5 +127,5 @@ fn bench_tracking(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, bench_keypoints, bench_tracking);
+criterion_group!(benches, bench_keypoints, bench_geodesic, bench_tracking);
 criterion_main!(benches);

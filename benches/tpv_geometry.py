@@ -1,13 +1,18 @@
 """TPV geometry side by side: keypoint timing at 1080p and tracking error vs pure pursuit.
 
     python benches/tpv_geometry.py [--repeat 20] [--paths 300] [--picture tracking.png]
+                                   [--only keypoints|geodesic|tracking]
 
 1. Keypoints: `select2plan.concentric_keypoints` (Rust: grid + exact per-point clearance test)
    against the same specification written with numpy + OpenCV (`cv2.distanceTransform` with
    DIST_MASK_PRECISE, then the ring grid filtered with numpy), on the same 1920x1080 mask;
    both results are checked equal. Also the full exact EDT: `select2plan.floor_clearance` vs
    OpenCV.
-2. Tracking: `PathTracker` vs pure pursuit (best look-ahead of a grid) on random piecewise
+2. Geodesic cost-to-go: `select2plan.geodesic_distance` on the same mask (pixels, clearance 0
+   and 20 px; floor metres through a 90-degree camera 3 m up, clearance 0 and 0.05 m), next to
+   `cv2.distanceTransform` (DIST_MASK_PRECISE) of that mask for scale: a different, simpler
+   transform, timed in the same run because the shared machine's speed varies.
+3. Tracking: `PathTracker` vs pure pursuit (best look-ahead of a grid) on random piecewise
    paths (turns up to 120 degrees, start heading error up to 60), same unicycle, limits and
    goal test; error = distance of every simulated pose to the reference polyline.
 
@@ -124,6 +129,33 @@ def bench_keypoints(repeat: int) -> None:
           f"{max(3, repeat // 4)}; equal to 1e-3 px)")
 
 
+def bench_geodesic(repeat: int) -> None:
+    """geodesic_distance on the 1080p mask, pixels and floor metres, beside OpenCV's EDT."""
+    from select2plan.envs.tpv.camera import PinholeCamera
+
+    mask = mask_1080p()
+    goal = (960.0, 900.0)  # floor, 88 px from the nearest obstacle
+    cam = PinholeCamera.look_at([0.0, 0.0, 3.0], [0.0, 4.0, 0.0], hfov_deg=90.0, width=1920,
+                                height=1080)
+    hm = cam.image_to_floor()
+    edt = best_of(lambda: cv2.distanceTransform(mask, cv2.DIST_L2, cv2.DIST_MASK_PRECISE),
+                  repeat)
+    print("\n## geodesic cost-to-go, 1920x1080 mask (as above), goal (960, 900)")
+    print(f"cv2.distanceTransform(DIST_MASK_PRECISE), same mask: best / median "
+          f"{edt[0] * 1e3:.1f} / {edt[1] * 1e3:.1f} ms (for scale)")
+    print("| units | clearance | reachable pixels | farthest | geodesic_distance best / median "
+          "(ms) | / cv2 EDT (median) |")
+    print("| --- | --- | --- | --- | --- | --- |")
+    for units, clearance, h in (("pixels", 0.0, None), ("pixels", 20.0, None),
+                                ("metres", 0.0, hm), ("metres", 0.05, hm)):
+        d = select2plan.geodesic_distance(mask, goal, clearance=clearance, floor_homography=h)
+        fin = np.isfinite(d)
+        t = best_of(lambda c=clearance, h=h: select2plan.geodesic_distance(
+            mask, goal, clearance=c, floor_homography=h), repeat)
+        print(f"| {units} | {clearance:g} | {int(fin.sum())} | {float(d[fin].max()):.1f} | "
+              f"{t[0] * 1e3:.1f} / {t[1] * 1e3:.1f} | {t[1] / edt[1]:.2f} |")
+
+
 def bench_tracking(n_paths: int, picture: Path | None) -> None:
     rng = np.random.default_rng(2026)
     paths = [random_path(rng) for _ in range(n_paths)]
@@ -198,11 +230,17 @@ def main() -> None:
     p.add_argument("--repeat", type=int, default=20)
     p.add_argument("--paths", type=int, default=300)
     p.add_argument("--picture", type=Path, default=None)
+    p.add_argument("--only", choices=["keypoints", "geodesic", "tracking"], default=None,
+                   help="run one section")
     a = p.parse_args()
     print(f"select2plan {select2plan.__version__}, OpenCV {cv2.__version__}, numpy "
           f"{np.__version__}")
-    bench_keypoints(a.repeat)
-    bench_tracking(a.paths, a.picture)
+    if a.only in (None, "keypoints"):
+        bench_keypoints(a.repeat)
+    if a.only in (None, "geodesic"):
+        bench_geodesic(max(3, a.repeat // 2))
+    if a.only in (None, "tracking"):
+        bench_tracking(a.paths, a.picture)
 
 
 if __name__ == "__main__":

@@ -6,7 +6,8 @@
 //! - retrieval: [`mmr`](mod@mmr) (exact lazy-greedy MMR), [`index`] (the prepared [`MemoryIndex`]),
 //!   [`kernels`] (the SIMD dot products both use);
 //! - TPV geometry: [`edt`] (the exact distance transform of a floor [`Mask`]), [`keypoints`]
-//!   (concentric keypoints on the floor, at a clearance from obstacles);
+//!   (concentric keypoints on the floor, at a clearance from obstacles), [`geodesic`] (the
+//!   shortest-path cost-to-go to a goal through passable floor);
 //! - control: [`tracking`] (the PD tracker law and the closed loop), [`vehicles`] (unicycle and
 //!   differential drive);
 //! - [`error`]: the one error type, [`CoreError`], every fallible function returns.
@@ -16,6 +17,7 @@
 
 pub mod edt;
 pub mod error;
+pub mod geodesic;
 pub mod index;
 pub mod kernels;
 pub mod keypoints;
@@ -28,6 +30,7 @@ mod py;
 
 pub use edt::{distance_transform, Mask};
 pub use error::{CoreError, Result};
+pub use geodesic::{geodesic_distance, GeodesicParams};
 pub use index::{DType, MemoryIndex};
 pub use keypoints::{concentric_keypoints, Keypoints, RingParams};
 pub use mmr::{mmr, mmr_with_stats, Metric, Selection, Stats};

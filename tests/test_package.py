@@ -32,7 +32,7 @@ def test_public_api():
 
     assert select2plan.__all__ == ["DifferentialDrive", "Keypoints", "MemoryIndex", "PathTracker",
                                    "Unicycle", "__version__", "concentric_keypoints",
-                                   "floor_clearance", "mmr"]
+                                   "floor_clearance", "geodesic_distance", "mmr"]
     assert select2plan.__version__.count(".") == 2
 
 

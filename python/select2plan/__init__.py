@@ -12,6 +12,7 @@ from select2plan._core import (
     Unicycle,
     __version__,
     floor_clearance,
+    geodesic_distance,
     mmr,
 )
 from select2plan.keypoints import Keypoints, concentric_keypoints
@@ -25,5 +26,6 @@ __all__ = [
     "__version__",
     "concentric_keypoints",
     "floor_clearance",
+    "geodesic_distance",
     "mmr",
 ]

@@ -13,6 +13,7 @@ __all__ = [
     "__version__",
     "concentric_keypoints",
     "floor_clearance",
+    "geodesic_distance",
     "mmr",
 ]
 
@@ -100,6 +101,47 @@ def concentric_keypoints(
 def floor_clearance(floor_mask: npt.ArrayLike) -> _F32:
     """Exact Euclidean distance (pixels) from each pixel to the nearest non-floor pixel: 0 on
     non-floor pixels, inf everywhere when the mask is all floor."""
+
+def geodesic_distance(
+    floor_mask: npt.ArrayLike,
+    goal_xy: npt.ArrayLike,
+    *,
+    clearance: float = 0.0,
+    floor_homography: npt.ArrayLike | None = None,
+) -> _F32:
+    """Cost-to-go: the shortest-path length from every pixel to the goal through passable floor,
+    float32 [H, W]; inf where the goal cannot be reached (non-floor, too little clearance, or
+    cut off). The goal's pixel is 0.
+
+    ``floor_mask`` [H, W]: non-zero = floor (bool or numbers). ``goal_xy``: (x, y) pixels,
+    x = column; its pixel (x, y rounded) must be passable floor. A pixel is *passable* when it is
+    floor and at least ``clearance`` from the nearest non-floor pixel that borders the floor
+    (8-adjacent to a floor pixel), measured between pixel centres: in pixels this is exactly the
+    Euclidean distance transform (:func:`floor_clearance`). Paths move between passable pixel
+    centres by 32 moves (8 neighbours, knight moves, (3, 2) and (4, 3)), a move only when every
+    pixel its straight segment meets is passable (no corner cutting); reachable pixels are
+    exactly the goal's 4-connected component of passable pixels.
+
+    With ``floor_homography`` (3x3, image pixel -> floor plane, as for
+    :func:`concentric_keypoints`), a move costs the floor distance between the floor points of
+    its two pixel centres, so the result is in floor units (e.g. metres), and ``clearance`` is
+    the floor distance from a pixel's floor point to the border pixels' floor points (exact,
+    not a scale approximation). The goal's side of the horizon is "in front of the camera";
+    every floor pixel must map there.
+
+    Accuracy, against the any-angle distance (the shortest polyline through passable pixel
+    centres whose segments meet only passable pixels): never below it; in pixels at most 6.1 %
+    above (2.75 % on open floor, 4.77 % in single-pixel corridors). In floor units the moves are
+    refined for the homography's anisotropy (up to 8 pixels long): 2.75 % on open floor for
+    anisotropy (Jacobian singular-value ratio) up to about 4, within 6.1 % where the passable
+    floor is at least 2 pixels thick (tested up to anisotropy 3), but up to 10 / 17 / 34 % in
+    single-pixel corridors at anisotropy 1.5 / 2 / 3.
+
+    Releases the GIL. Bad input raises :class:`select2plan.errors.InputError` (a ValueError)
+    naming the argument: an empty, all-zero or non-2-D mask; a goal off the image, not on the
+    floor or not passable; a negative or non-finite clearance; a homography that is not 3x3,
+    not finite, singular, puts the goal on the horizon or maps a floor pixel behind the camera.
+    """
 
 @final
 class PathTracker:

@@ -4,6 +4,7 @@
 //! - `convert`: numpy / argument conversion shared by the others;
 //! - `mmr`: `mmr` and `MemoryIndex`;
 //! - `geometry`: `concentric_keypoints` and `floor_clearance`;
+//! - `geodesic`: `geodesic_distance`;
 //! - `tracking`: `PathTracker`, `Unicycle` and `DifferentialDrive`.
 //!
 //! Every refusal is a [`CoreError`]; the one conversion below makes it
@@ -12,6 +13,7 @@
 //! `tests/test_package.py`).
 
 mod convert;
+mod geodesic;
 mod geometry;
 mod mmr;
 mod tracking;
@@ -35,6 +37,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<mmr::PyMemoryIndex>()?;
     m.add_function(wrap_pyfunction!(geometry::concentric_keypoints, m)?)?;
     m.add_function(wrap_pyfunction!(geometry::floor_clearance, m)?)?;
+    m.add_function(wrap_pyfunction!(geodesic::geodesic_distance, m)?)?;
     m.add_class::<tracking::PyPathTracker>()?;
     m.add_class::<tracking::PyUnicycle>()?;
     m.add_class::<tracking::PyDifferentialDrive>()?;

@@ -1,0 +1,1536 @@
+//! Geodesic cost-to-go on the floor: the shortest-path length from every pixel to a goal through
+//! passable floor, in pixels or (with an image -> floor homography) in floor units.
+//!
+//! Conventions are those of [`crate::edt`] and [`crate::keypoints`]: a mask is row-major
+//! `height x width`, non-zero = floor; a point `(x, y)` has x = column, y = row, pixel centres at
+//! integer coordinates, and the pixel of a point is `(round(y), round(x))`.
+//!
+//! **Passable.** A pixel is passable when it is floor and, for `clearance > 0`, at least
+//! `clearance` from every obstacle: the distance from its centre to the centre of the nearest
+//! non-floor pixel that borders the floor (8-adjacent to a floor pixel), in pixels or between
+//! the floor points the homography maps the centres to. In pixels this is exactly the Euclidean
+//! distance transform of [`crate::edt`] (a non-floor pixel away from the border always has a
+//! neighbour that is strictly nearer, so the nearest one borders the floor); the space outside
+//! the image is not an obstacle. It is computed by rasterising, for every border pixel, the set
+//! of pixels nearer than `clearance` (a disc; with a homography the conic that is the image of
+//! the floor disc, solved row by row), so no whole transform is needed.
+//!
+//! **Graph.** Passable pixels, joined by the moves of a stencil: the 8 neighbours and the 8
+//! knight moves everywhere, plus the 16 moves (3, 2) and (4, 3) up to symmetry between pixels
+//! that are both near non-passable ones (not *interior*: some pixel within max-norm 4 is not
+//! passable). A move is allowed only when every pixel whose closed square the straight move meets
+//! is passable (no corner cutting), and costs the distance between the two pixel centres (in
+//! floor units: between their floor points). Reachable pixels are exactly the 4-connected
+//! component of passable pixels that holds the goal; the others are infinite.
+//!
+//! **Error bound.** Every move is a straight segment that meets only passable pixels, so the
+//! result is never below the *any-angle distance*: the shortest polyline through pixel centres
+//! whose segments meet only passable pixels (the reference the tests compare with, written as a
+//! visibility graph). In pixels it is at most 6.1 % above it, and 2.75 % on open floor:
+//! - open floor: the largest angle between neighbouring moves is atan(1/2), so a straight
+//!   segment is followed within 1 / cos(atan(1/2) / 2) - 1 = 2.75 %;
+//! - a corridor that is exactly the pixels a segment meets: with all 32 moves the worst
+//!   direction is (5, 4), 4.77 % (every segment up to 64 pixels is checked by a test below;
+//!   a multiple of a segment is a chain of it);
+//! - in general each segment of the reference is followed within 4.77 % by 32-move paths inside
+//!   its pixels, and where such a path takes a long move at an interior pixel the move is
+//!   replaced by knight + diagonal moves inside that pixel's free square, at most 1.29 % longer:
+//!   1.0477 * 1.0129 = 1.0612.
+//!
+//! **Floor units.** A homography stretches image directions unevenly (the far floor is
+//! foreshortened), which widens the floor angles between neighbouring moves. The stencil is
+//! therefore refined (Stern-Brocot mediants of neighbouring moves, up to 8 pixels long) until
+//! neighbouring moves are at most atan(1/2) apart on the floor at sampled passable pixels, and
+//! every pixel takes every move: on open floor the bound stays 2.75 % up to the map's curvature
+//! over one move, for anisotropy (ratio of the Jacobian's singular values) up to about 4. Where
+//! the passable floor is at least 2 pixels thick (every passable pixel in a 2 x 2 passable
+//! block) the tests find at most 4.5 % and check 6.1 % (anisotropy up to 3). In corridors a
+//! single pixel wide only short moves fit, and anisotropy makes them poor: up to 10 %, 17 % and
+//! 34 % at anisotropy 1.5, 2 and 3 (worst over every direction up to 40 pixels).
+//!
+//! **Solver.** The distances are the fixed point of `d(u) = min over moves (d(v) + cost)`,
+//! reached by Gauss-Seidel sweeps over the rows (see [`sweeps`]), which read memory in order
+//! and vectorise; a scene settles in a few sweeps. A maze that needs more than [`MAX_SWEEPS`]
+//! falls back to Dijkstra on the same graph ([`dijkstra`]: a ring of unit buckets in pixels, a
+//! radix heap in floor units). Both are exact on the graph and agree (a test).
+
+use crate::edt::Mask;
+use crate::error::{CoreError, Result};
+use rayon::prelude::*;
+
+/// Moves of the pixel stencil, one per octant family: (1, 0), (1, 1), knights, (3, 2), (4, 3).
+const BASE_MOVES: [(i32, i32); 5] = [(1, 0), (1, 1), (2, 1), (3, 2), (4, 3)];
+
+/// Longest move (max-norm, pixels) the floor-units refinement may add.
+const MAX_REFINED_NORM: i32 = 8;
+
+/// Largest floor angle between neighbouring moves the refinement aims for: the pixel stencil's
+/// own, atan(1/2), plus slack so that a similarity (no anisotropy) adds no move.
+const MAX_GAP_RAD: f64 = 0.4637 + 1e-4;
+
+/// Parameters of [`geodesic_distance`]; see the Python docstring for their meaning.
+#[derive(Clone, Debug)]
+pub struct GeodesicParams {
+    /// Goal position (x = column, y = row), pixels; distance 0 at its pixel's centre.
+    pub goal: [f64; 2],
+    /// Minimum clearance of a passable pixel (pixels, or floor units with a homography).
+    pub clearance: f64,
+    /// Row-major 3x3 image pixel -> floor plane homography: measure in floor units.
+    pub floor_homography: Option<[f64; 9]>,
+}
+
+/// One move of the stencil, with what it needs on the padded grid.
+struct Move {
+    /// Rows down (negative: up).
+    dy: i32,
+    /// Not one of the moves an interior pixel uses.
+    long: bool,
+    /// Index offset of the destination.
+    off: isize,
+    /// Cost in pixels (unused in floor units, where it depends on the pixel).
+    cost: f32,
+    /// Index offsets of every pixel (origin excluded, destination included) whose closed square
+    /// the move's segment meets.
+    los: Vec<isize>,
+}
+
+/// The image -> floor map with the side of the horizon the goal is on.
+struct FloorMap {
+    h: [f64; 9],
+    /// Sign of the homogeneous w of the goal: pixels with the other sign are behind the camera.
+    side: f64,
+}
+
+impl FloorMap {
+    /// Floor point of pixel centre (x, y), when it is in front of the camera (the goal's side
+    /// of the horizon) and finite.
+    #[inline]
+    fn map(&self, x: f64, y: f64) -> Option<[f64; 2]> {
+        let m = &self.h;
+        let w = m[6] * x + m[7] * y + m[8];
+        if w * self.side <= 0.0 {
+            return None;
+        }
+        let fx = (m[0] * x + m[1] * y + m[2]) / w;
+        let fy = (m[3] * x + m[4] * y + m[5]) / w;
+        (fx.is_finite() && fy.is_finite()).then_some([fx, fy])
+    }
+
+    /// Jacobian (row-major 2x2: d(fx, fy) / d(x, y)) at pixel centre (x, y).
+    fn jacobian(&self, x: f64, y: f64) -> [f64; 4] {
+        let m = &self.h;
+        let u = m[0] * x + m[1] * y + m[2];
+        let v = m[3] * x + m[4] * y + m[5];
+        let w = m[6] * x + m[7] * y + m[8];
+        let w2 = w * w;
+        [
+            (m[0] * w - u * m[6]) / w2,
+            (m[1] * w - u * m[7]) / w2,
+            (m[3] * w - v * m[6]) / w2,
+            (m[4] * w - v * m[7]) / w2,
+        ]
+    }
+}
+
+fn finite(arg: &'static str, v: f64) -> Result<f64> {
+    if v.is_finite() {
+        Ok(v)
+    } else {
+        Err(CoreError::invalid(arg, format!("must be finite, got {v}")))
+    }
+}
+
+/// The pixel (row, column) of a point, when it lies inside the image.
+fn pixel_of(x: f64, y: f64, h: usize, w: usize) -> Option<(usize, usize)> {
+    let (c, r) = ((x + 0.5).floor(), (y + 0.5).floor());
+    (c >= 0.0 && r >= 0.0 && (c as usize) < w && (r as usize) < h)
+        .then_some((r as usize, c as usize))
+}
+
+/// Refuses a singular homography (determinant negligible against the entries' scale).
+fn check_invertible(m: &[f64; 9]) -> Result<()> {
+    let det = m[0] * (m[4] * m[8] - m[5] * m[7]) - m[1] * (m[3] * m[8] - m[5] * m[6])
+        + m[2] * (m[3] * m[7] - m[4] * m[6]);
+    let scale = m.iter().fold(0f64, |a, &v| a.max(v.abs()));
+    if !det.is_finite() || scale == 0.0 || det.abs() <= 1e-12 * scale.powi(3) {
+        return Err(CoreError::invalid(
+            "floor_homography",
+            "is singular (not invertible)",
+        ));
+    }
+    Ok(())
+}
+
+/// Shortest-path length from every pixel to the goal through passable floor (row-major
+/// `height x width`, `f32::INFINITY` where the goal cannot be reached); see the module docs for
+/// the definitions and the error bound.
+pub fn geodesic_distance(mask: &Mask<'_>, params: &GeodesicParams) -> Result<Vec<f32>> {
+    let (h, w) = (mask.height(), mask.width());
+    let [gx, gy] = params.goal;
+    finite("goal_xy", gx)?;
+    finite("goal_xy", gy)?;
+    let (gr, gc) = pixel_of(gx, gy, h, w).ok_or_else(|| {
+        CoreError::invalid(
+            "goal_xy",
+            format!("({gx}, {gy}) is outside the {w} x {h} image"),
+        )
+    })?;
+    if !mask.floor(gr, gc) {
+        return Err(CoreError::invalid(
+            "goal_xy",
+            format!("({gx}, {gy}) is not on the floor (its pixel is non-floor in floor_mask)"),
+        ));
+    }
+    let clearance = finite("clearance", params.clearance)?;
+    if clearance < 0.0 {
+        return Err(CoreError::invalid(
+            "clearance",
+            format!("must be >= 0, got {clearance}"),
+        ));
+    }
+    let map = match &params.floor_homography {
+        None => None,
+        Some(hm) => {
+            for &v in hm {
+                finite("floor_homography", v)?;
+            }
+            check_invertible(hm)?;
+            let gw = hm[6] * gc as f64 + hm[7] * gr as f64 + hm[8];
+            let scale = hm.iter().fold(0f64, |a, &v| a.max(v.abs()));
+            if gw.abs() <= 1e-12 * scale {
+                return Err(CoreError::invalid(
+                    "floor_homography",
+                    "maps the goal to infinity (the goal is on the horizon)",
+                ));
+            }
+            let fm = FloorMap {
+                h: *hm,
+                side: gw.signum(),
+            };
+            if fm.map(gc as f64, gr as f64).is_none() {
+                return Err(CoreError::invalid(
+                    "floor_homography",
+                    "maps the goal to a non-finite floor point",
+                ));
+            }
+            check_floor_in_front(mask, &fm)?;
+            Some(fm)
+        }
+    };
+
+    let blocked = blocked_by_clearance(mask, clearance, map.as_ref());
+    let passable_at =
+        |r: usize, c: usize| mask.floor(r, c) && !blocked.as_ref().is_some_and(|b| b[r * w + c]);
+    if !passable_at(gr, gc) {
+        return Err(CoreError::invalid(
+            "goal_xy",
+            format!(
+                "({gx}, {gy}) is on the floor but closer than clearance {clearance} to a \
+                 non-floor pixel, so it is not passable floor"
+            ),
+        ));
+    }
+    let mut dirs = match &map {
+        None => pixel_stencil(),
+        Some(fm) => refined_stencil(mask, fm, &passable_at),
+    };
+    // By length, so that the short moves come first (the ones an interior pixel uses in pixels).
+    dirs.sort_by_key(|&(dx, dy)| dx * dx + dy * dy);
+    let short = dirs
+        .iter()
+        .filter(|&&(dx, dy)| dx * dx + dy * dy <= 5)
+        .count();
+    // The moves decide the padding: the grid gets a border of non-passable pixels as wide as
+    // the longest move, so that no move leaves the array.
+    let pad = dirs
+        .iter()
+        .map(|&(dx, dy)| dx.abs().max(dy.abs()))
+        .max()
+        .unwrap_or(1) as usize;
+    let (hp, wp) = (h + 2 * pad, w + 2 * pad);
+    if hp.checked_mul(wp).is_none_or(|n| n >= u32::MAX as usize) {
+        return Err(CoreError::invalid(
+            "floor_mask",
+            format!("is too large ({h} x {w}) for 32-bit pixel indices"),
+        ));
+    }
+    let mut passable = vec![0u8; hp * wp];
+    passable
+        .par_chunks_mut(wp)
+        .enumerate()
+        .skip(pad)
+        .take(h)
+        .for_each(|(rp, row)| {
+            let r = rp - pad;
+            let dst = &mut row[pad..pad + w];
+            for (c, o) in dst.iter_mut().enumerate() {
+                *o = u8::from(mask.floor(r, c));
+            }
+            if let Some(b) = &blocked {
+                for (o, &x) in dst.iter_mut().zip(&b[r * w..(r + 1) * w]) {
+                    *o &= u8::from(!x);
+                }
+            }
+        });
+    let coords = map
+        .as_ref()
+        .map(|fm| floor_points(mask, fm, [gc as f64, gr as f64], pad, wp, hp));
+    // In floor units every move is worth trying from an interior pixel (the refinement added
+    // them for the open floor).
+    let short = if map.is_some() { dirs.len() } else { short };
+    let moves: Vec<Move> = dirs
+        .iter()
+        .enumerate()
+        .map(|(k, &(dx, dy))| Move {
+            dy,
+            long: k >= short,
+            off: dy as isize * wp as isize + dx as isize,
+            cost: ((dx * dx + dy * dy) as f64).sqrt() as f32,
+            los: segment_pixels(dx, dy)
+                .into_iter()
+                .map(|(i, j)| j as isize * wp as isize + i as isize)
+                .collect(),
+        })
+        .collect();
+    let interior = interior_flags(&passable, hp, wp, pad);
+    let graph = Graph {
+        h,
+        w,
+        wp,
+        pad,
+        passable,
+        interior,
+        short,
+        moves,
+        coords,
+    };
+    let goal = (gr + pad) * wp + gc + pad;
+    let dist = sweeps(&graph, goal).unwrap_or_else(|| dijkstra(&graph, goal));
+    let mut out = vec![0f32; h * w];
+    out.par_chunks_mut(w).enumerate().for_each(|(r, row)| {
+        let src = (r + pad) * wp + pad;
+        row.copy_from_slice(&dist[src..src + w]);
+    });
+    Ok(out)
+}
+
+/// The 32 moves of the pixel stencil (every sign and axis swap of [`BASE_MOVES`]), sorted by
+/// angle.
+fn pixel_stencil() -> Vec<(i32, i32)> {
+    let mut out: Vec<(i32, i32)> = Vec::new();
+    for &(a, b) in &BASE_MOVES {
+        for (x, y) in [(a, b), (b, a)] {
+            for sx in [1, -1] {
+                for sy in [1, -1] {
+                    let m = (sx * x, sy * y);
+                    if !out.contains(&m) {
+                        out.push(m);
+                    }
+                }
+            }
+        }
+    }
+    sort_by_angle(&mut out);
+    out
+}
+
+fn sort_by_angle(v: &mut [(i32, i32)]) {
+    let key = |&(x, y): &(i32, i32)| (y as f64).atan2(x as f64).rem_euclid(std::f64::consts::TAU);
+    v.sort_by(|a, b| key(a).total_cmp(&key(b)));
+}
+
+/// The pixel stencil refined for the floor metric: while two neighbouring moves are more than
+/// [`MAX_GAP_RAD`] apart on the floor at some sampled passable pixel, their mediant (the next
+/// Stern-Brocot direction between them) is inserted, up to [`MAX_REFINED_NORM`] pixels long.
+fn refined_stencil(
+    mask: &Mask<'_>,
+    fm: &FloorMap,
+    passable_at: &(dyn Fn(usize, usize) -> bool + Sync),
+) -> Vec<(i32, i32)> {
+    let (h, w) = (mask.height(), mask.width());
+    // About 64 x 64 samples over the image, kept where passable.
+    let stride = (h.max(w) / 64).max(1);
+    let mut jac: Vec<[f64; 4]> = Vec::new();
+    for r in (0..h).step_by(stride) {
+        for c in (0..w).step_by(stride) {
+            if passable_at(r, c) {
+                jac.push(fm.jacobian(c as f64, r as f64));
+            }
+        }
+    }
+    let cos_max = MAX_GAP_RAD.cos();
+    let too_far = |a: (i32, i32), b: (i32, i32)| {
+        jac.iter().any(|j| {
+            let pa = [
+                j[0] * a.0 as f64 + j[1] * a.1 as f64,
+                j[2] * a.0 as f64 + j[3] * a.1 as f64,
+            ];
+            let pb = [
+                j[0] * b.0 as f64 + j[1] * b.1 as f64,
+                j[2] * b.0 as f64 + j[3] * b.1 as f64,
+            ];
+            let dot = pa[0] * pb[0] + pa[1] * pb[1];
+            let na = (pa[0] * pa[0] + pa[1] * pa[1]).sqrt();
+            let nb = (pb[0] * pb[0] + pb[1] * pb[1]).sqrt();
+            dot < cos_max * na * nb
+        })
+    };
+    let mut dirs = pixel_stencil();
+    // Pairs already found close enough never need another look.
+    let mut settled: Vec<((i32, i32), (i32, i32))> = Vec::new();
+    loop {
+        let mut next = Vec::with_capacity(dirs.len() * 2);
+        let mut grew = false;
+        for i in 0..dirs.len() {
+            let (a, b) = (dirs[i], dirs[(i + 1) % dirs.len()]);
+            next.push(a);
+            let m = (a.0 + b.0, a.1 + b.1);
+            if m.0.abs().max(m.1.abs()) > MAX_REFINED_NORM || settled.contains(&(a, b)) {
+                continue;
+            }
+            if too_far(a, b) {
+                next.push(m);
+                grew = true;
+            } else {
+                settled.push((a, b));
+            }
+        }
+        dirs = next;
+        if !grew {
+            return dirs;
+        }
+    }
+}
+
+/// Offsets (i = column, j = row) of every pixel other than the origin whose closed square the
+/// segment from the origin's centre to (dx, dy) meets; exact integer test (separating axes of a
+/// segment and a square, in doubled coordinates).
+fn segment_pixels(dx: i32, dy: i32) -> Vec<(i32, i32)> {
+    let reach = dx.abs() + dy.abs();
+    let mut out = Vec::new();
+    for i in dx.min(0)..=dx.max(0) {
+        for j in dy.min(0)..=dy.max(0) {
+            if (i, j) == (0, 0) {
+                continue;
+            }
+            // Distance of the square's centre from the line, times |(dx, dy)| * 2.
+            let s = 2 * (j * dx - i * dy);
+            if s.abs() <= reach {
+                out.push((i, j));
+            }
+        }
+    }
+    // Destination first: the likeliest to be blocked.
+    out.sort_by_key(|&p| p != (dx, dy));
+    out
+}
+
+/// Per padded pixel, whether every pixel within max-norm `radius` is passable (so that every
+/// move up to that length is allowed without looking at the pixels it crosses); `radius` must
+/// not exceed the padding.
+fn interior_flags(passable: &[u8], hp: usize, wp: usize, radius: usize) -> Vec<u8> {
+    // Rows: AND of the 2 radius + 1 horizontal neighbours (vectorised over shifted slices).
+    let mut row_ok = vec![0u8; hp * wp];
+    row_ok
+        .par_chunks_mut(wp)
+        .zip(passable.par_chunks(wp))
+        .for_each(|(out, row)| {
+            let n = wp - 2 * radius;
+            let dst = &mut out[radius..radius + n];
+            dst.copy_from_slice(&row[..n]);
+            for k in 1..=2 * radius {
+                for (d, &s) in dst.iter_mut().zip(&row[k..k + n]) {
+                    *d &= s;
+                }
+            }
+        });
+    // Columns: AND of the 2 radius + 1 row-ok rows around each row.
+    let mut interior = vec![0u8; hp * wp];
+    interior
+        .par_chunks_mut(wp)
+        .enumerate()
+        .skip(radius)
+        .take(hp - 2 * radius)
+        .for_each(|(r, out)| {
+            out.copy_from_slice(&row_ok[(r - radius) * wp..(r - radius + 1) * wp]);
+            for rr in r - radius + 1..=r + radius {
+                for (d, &s) in out.iter_mut().zip(&row_ok[rr * wp..(rr + 1) * wp]) {
+                    *d &= s;
+                }
+            }
+        });
+    interior
+}
+
+/// Refuses a floor pixel that maps behind the camera (across the horizon from the goal).
+fn check_floor_in_front(mask: &Mask<'_>, fm: &FloorMap) -> Result<()> {
+    let (h, w) = (mask.height(), mask.width());
+    let bad = (0..h)
+        .into_par_iter()
+        .map(|r| {
+            (0..w)
+                .find(|&c| mask.floor(r, c) && fm.map(c as f64, r as f64).is_none())
+                .map(|c| (r, c))
+        })
+        .find_first(Option::is_some)
+        .flatten();
+    match bad {
+        None => Ok(()),
+        Some((r, c)) => Err(CoreError::invalid(
+            "floor_homography",
+            format!(
+                "maps floor pixel ({c}, {r}) behind the camera (across the horizon from the \
+                 goal, or to infinity)"
+            ),
+        )),
+    }
+}
+
+/// Floor points of every floor pixel's centre on the padded grid, as float32 x and y arrays
+/// relative to the goal's floor point (small numbers: float32 keeps about 1e-7 of them); all
+/// floor pixels are in front of the camera (checked before).
+fn floor_points(
+    mask: &Mask<'_>,
+    fm: &FloorMap,
+    goal: [f64; 2],
+    pad: usize,
+    wp: usize,
+    hp: usize,
+) -> (Vec<f32>, Vec<f32>) {
+    let (h, w) = (mask.height(), mask.width());
+    let origin = fm.map(goal[0], goal[1]).unwrap_or([0.0, 0.0]);
+    let mut xs = vec![0f32; hp * wp];
+    let mut ys = vec![0f32; hp * wp];
+    xs.par_chunks_mut(wp)
+        .zip(ys.par_chunks_mut(wp))
+        .enumerate()
+        .skip(pad)
+        .take(h)
+        .for_each(|(rp, (rx, ry))| {
+            let r = rp - pad;
+            for c in 0..w {
+                if mask.floor(r, c) {
+                    if let Some([x, y]) = fm.map(c as f64, r as f64) {
+                        rx[c + pad] = (x - origin[0]) as f32;
+                        ry[c + pad] = (y - origin[1]) as f32;
+                    }
+                }
+            }
+        });
+    (xs, ys)
+}
+
+/// The graph on the padded grid: passable pixels, the stencil and the costs.
+struct Graph {
+    h: usize,
+    w: usize,
+    /// Padded width; the padding (`pad` pixels of non-passable border) is the longest move.
+    wp: usize,
+    pad: usize,
+    passable: Vec<u8>,
+    /// Every pixel within max-norm `pad` is passable: moves need no look at crossed pixels.
+    interior: Vec<u8>,
+    /// Moves sorted by length; an interior pixel uses the first `short` ones only.
+    moves: Vec<Move>,
+    short: usize,
+    /// Floor units: the floor point (x, y arrays) of every passable pixel.
+    coords: Option<(Vec<f32>, Vec<f32>)>,
+}
+
+impl Graph {
+    /// The cost of the move from `u` to `v`.
+    #[inline]
+    fn cost(&self, u: usize, v: usize, mv: &Move) -> f32 {
+        match &self.coords {
+            None => mv.cost,
+            Some((xs, ys)) => {
+                let (ex, ey) = (xs[v] - xs[u], ys[v] - ys[u]);
+                (ex * ex + ey * ey).sqrt()
+            }
+        }
+    }
+
+    /// The moves pixel `u` may take (the graph is symmetric: the same moves arrive at it).
+    #[inline]
+    fn moves_of(&self, u: usize) -> (bool, &[Move]) {
+        if self.interior[u] != 0 {
+            (true, &self.moves[..self.short])
+        } else {
+            (false, &self.moves)
+        }
+    }
+
+    /// Whether the move from `u` to `v` is allowed: every pixel its segment meets is passable
+    /// (all of them are around an interior pixel), and a long move joins two pixels that are
+    /// both not interior (so that the rule is symmetric and the graph undirected).
+    #[inline]
+    fn allowed(&self, u: usize, v: usize, interior: bool, mv: &Move) -> bool {
+        interior
+            || (!(mv.long && self.interior[v] != 0)
+                && mv
+                    .los
+                    .iter()
+                    .all(|&o| self.passable[u.wrapping_add_signed(o)] != 0))
+    }
+}
+
+/// Sweeps (both directions) after which the solver gives up on sweeping and runs Dijkstra.
+const MAX_SWEEPS: u32 = 48;
+
+/// The shortest-path distances as the fixed point of `d(u) = min over moves (d(v) + cost)`,
+/// reached by Gauss-Seidel sweeps: rows top to bottom pulling from the rows above, then bottom
+/// to top pulling from the rows below, each row also relaxed along itself both ways. Any path
+/// whose direction turns from down to up k times is exact after k + 1 sweeps, so a scene settles
+/// in a few; a row is recomputed only when a row it pulls from changed since it was last
+/// computed, and the sweeps stop when one in each direction changes nothing (then every move's
+/// inequality holds: the result is the exact shortest path, as Dijkstra's). Interior pixels
+/// pull row-vectorised. `None` when [`MAX_SWEEPS`] were not enough (a maze).
+fn sweeps(g: &Graph, goal: usize) -> Option<Vec<f32>> {
+    let (w, pad) = (g.w, g.pad);
+    let mut d = vec![f32::INFINITY; g.passable.len()];
+    d[goal] = 0.0;
+    let rows = g.h;
+    // Epoch (sweep number, from 1) of each row's last change and of its last computation in
+    // each direction.
+    let mut changed = vec![0u32; rows];
+    let mut done = [vec![0u32; rows], vec![0u32; rows]];
+    changed[goal / g.wp - pad] = 1;
+    let split = |up: bool| -> (Vec<&Move>, Vec<&Move>) {
+        let pick = |m: &&Move| if up { m.dy > 0 } else { m.dy < 0 };
+        (
+            g.moves[..g.short].iter().filter(pick).collect(),
+            g.moves.iter().filter(pick).collect(),
+        )
+    };
+    let (inner_down, all_down) = split(false);
+    let (inner_up, all_up) = split(true);
+    let mut best = vec![0f32; w];
+    let mut hcost = vec![1f32; w + 1];
+    let mut quiet = 0;
+    for epoch in 2..2 + MAX_SWEEPS {
+        let up = epoch % 2 == 1;
+        let (inner, all) = if up {
+            (&inner_up, &all_up)
+        } else {
+            (&inner_down, &all_down)
+        };
+        let mut any = false;
+        let order: Box<dyn Iterator<Item = usize>> = if up {
+            Box::new((0..rows).rev())
+        } else {
+            Box::new(0..rows)
+        };
+        for r in order {
+            // Rows this one pulls from (pad rows on the sweep's side) and itself.
+            let (lo, hi) = if up {
+                (r, (r + pad).min(rows - 1))
+            } else {
+                (r.saturating_sub(pad), r)
+            };
+            let last = done[usize::from(up)][r];
+            if changed[lo..=hi].iter().all(|&e| e <= last) {
+                continue;
+            }
+            done[usize::from(up)][r] = epoch;
+            if relax_row(g, &mut d, r, inner, all, &mut best, &mut hcost) {
+                changed[r] = epoch;
+                any = true;
+            }
+        }
+        quiet = if any { 0 } else { quiet + 1 };
+        if quiet == 2 {
+            return Some(d);
+        }
+    }
+    None
+}
+
+/// One row of a sweep: pulls from the rows the sweep has done (vectorised for interior pixels,
+/// checked move by move for the others), then along the row both ways. Whether any pixel of
+/// the row got shorter.
+#[allow(clippy::too_many_arguments)]
+fn relax_row(
+    g: &Graph,
+    d: &mut [f32],
+    r: usize,
+    inner: &[&Move],
+    all: &[&Move],
+    best: &mut [f32],
+    hcost: &mut [f32],
+) -> bool {
+    let (w, wp, pad) = (g.w, g.wp, g.pad);
+    let base = (r + pad) * wp + pad;
+    let pass = &g.passable[base..base + w];
+    let int = &g.interior[base..base + w];
+    best.fill(f32::INFINITY);
+    for mv in inner {
+        let src = base.wrapping_add_signed(mv.off);
+        let s = &d[src..src + w];
+        match &g.coords {
+            None => {
+                let c = mv.cost;
+                for (b, &x) in best.iter_mut().zip(s) {
+                    *b = b.min(x + c);
+                }
+            }
+            Some((xs, ys)) => {
+                let (ux, uy) = (&xs[base..base + w], &ys[base..base + w]);
+                let (vx, vy) = (&xs[src..src + w], &ys[src..src + w]);
+                for ((((b, &x), (&ax, &ay)), &bx), &by) in best
+                    .iter_mut()
+                    .zip(s)
+                    .zip(ux.iter().zip(uy))
+                    .zip(vx)
+                    .zip(vy)
+                {
+                    let (ex, ey) = (bx - ax, by - ay);
+                    *b = b.min(x + (ex * ex + ey * ey).sqrt());
+                }
+            }
+        }
+    }
+    let mut improved = false;
+    {
+        let row = &mut d[base..base + w];
+        for ((x, &b), &i) in row.iter_mut().zip(best.iter()).zip(int) {
+            let b = if i != 0 { b } else { f32::INFINITY };
+            improved |= b < *x;
+            *x = x.min(b);
+        }
+    }
+    // Pixels near non-passable ones: every move, checked.
+    for c in 0..w {
+        if pass[c] == 0 || int[c] != 0 {
+            continue;
+        }
+        let u = base + c;
+        let mut du = d[u];
+        for mv in all {
+            let v = u.wrapping_add_signed(mv.off);
+            let cand = d[v] + g.cost(u, v, mv);
+            if cand < du && g.allowed(u, v, false, mv) {
+                du = cand;
+            }
+        }
+        if du < d[u] {
+            d[u] = du;
+            improved = true;
+        }
+    }
+    // Along the row: hcost[c] is the cost between columns c - 1 and c.
+    if let Some((xs, ys)) = &g.coords {
+        let (ux, uy) = (&xs[base..base + w], &ys[base..base + w]);
+        for c in 1..w {
+            let (ex, ey) = (ux[c] - ux[c - 1], uy[c] - uy[c - 1]);
+            hcost[c] = (ex * ex + ey * ey).sqrt();
+        }
+    }
+    let row = &mut d[base..base + w];
+    for c in 1..w {
+        if pass[c] != 0 && pass[c - 1] != 0 {
+            let cand = row[c - 1] + hcost[c];
+            if cand < row[c] {
+                row[c] = cand;
+                improved = true;
+            }
+        }
+    }
+    for c in (0..w - 1).rev() {
+        if pass[c] != 0 && pass[c + 1] != 0 {
+            let cand = row[c + 1] + hcost[c + 1];
+            if cand < row[c] {
+                row[c] = cand;
+                improved = true;
+            }
+        }
+    }
+    improved
+}
+
+/// Exact Dijkstra on the same graph (the fallback of [`sweeps`], and its check in the tests):
+/// in pixels a ring of 8 unit buckets (every move costs at least 1, so a bucket's entries are
+/// final in any order), in floor units a radix heap.
+fn dijkstra(g: &Graph, goal: usize) -> Vec<f32> {
+    let mut d = vec![f32::INFINITY; g.passable.len()];
+    d[goal] = 0.0;
+    let relax = |u: usize, du: f32, d: &mut Vec<f32>, push: &mut dyn FnMut(u32, f32)| {
+        let (inner, moves) = g.moves_of(u);
+        for mv in moves {
+            let v = u.wrapping_add_signed(mv.off);
+            if g.passable[v] == 0 {
+                continue;
+            }
+            let nd = du + g.cost(u, v, mv);
+            if nd < d[v] && g.allowed(u, v, inner, mv) {
+                d[v] = nd;
+                push(v as u32, nd);
+            }
+        }
+    };
+    if g.coords.is_none() {
+        const RING: usize = 8; // > longest move (5) + 1
+        let mut ring: Vec<Vec<(u32, f32)>> = (0..RING).map(|_| Vec::new()).collect();
+        ring[0].push((goal as u32, 0.0));
+        let mut pending = 1usize;
+        let mut bucket = 0usize;
+        let mut fresh: Vec<(u32, f32)> = Vec::new();
+        while pending > 0 {
+            let slot = bucket % RING;
+            while let Some((u, du)) = ring[slot].pop() {
+                pending -= 1;
+                if du != d[u as usize] {
+                    continue; // superseded by a shorter path
+                }
+                relax(u as usize, du, &mut d, &mut |v, nd| fresh.push((v, nd)));
+                pending += fresh.len();
+                for e in fresh.drain(..) {
+                    ring[(e.1 as usize) % RING].push(e);
+                }
+            }
+            bucket += 1;
+        }
+    } else {
+        let mut heap = RadixHeap::new();
+        heap.push(0f32.to_bits(), goal as u32);
+        let mut fresh: Vec<(u32, f32)> = Vec::new();
+        while let Some((key, u)) = heap.pop() {
+            let du = f32::from_bits(key);
+            if du != d[u as usize] {
+                continue;
+            }
+            relax(u as usize, du, &mut d, &mut |v, nd| fresh.push((v, nd)));
+            for (v, nd) in fresh.drain(..) {
+                heap.push(nd.to_bits(), v);
+            }
+        }
+    }
+    d
+}
+
+/// A monotone priority queue on u32 keys (Ahuja, Mehlhorn, Orlin & Tarjan 1990): bucket i holds
+/// keys whose highest bit differing from the last popped key is bit i - 1. Non-negative f32
+/// distances order like their bits, so Dijkstra runs on them exactly.
+struct RadixHeap {
+    last: u32,
+    buckets: Vec<Vec<(u32, u32)>>,
+    len: usize,
+}
+
+impl RadixHeap {
+    fn new() -> Self {
+        RadixHeap {
+            last: 0,
+            buckets: (0..33).map(|_| Vec::new()).collect(),
+            len: 0,
+        }
+    }
+
+    #[inline]
+    fn bucket(key: u32, last: u32) -> usize {
+        (32 - (key ^ last).leading_zeros()) as usize
+    }
+
+    /// Adds `val` with `key` (never below the last popped key).
+    fn push(&mut self, key: u32, val: u32) {
+        debug_assert!(key >= self.last);
+        self.buckets[Self::bucket(key, self.last)].push((key, val));
+        self.len += 1;
+    }
+
+    /// Removes an entry of the smallest key.
+    fn pop(&mut self) -> Option<(u32, u32)> {
+        if self.len == 0 {
+            return None;
+        }
+        if self.buckets[0].is_empty() {
+            let i = self.buckets.iter().position(|b| !b.is_empty())?;
+            let moved = std::mem::take(&mut self.buckets[i]);
+            self.last = moved.iter().map(|e| e.0).min()?;
+            for &(k, v) in &moved {
+                self.buckets[Self::bucket(k, self.last)].push((k, v));
+            }
+            let mut moved = moved;
+            moved.clear();
+            if self.buckets[i].is_empty() {
+                self.buckets[i] = moved;
+            }
+        }
+        self.len -= 1;
+        self.buckets[0].pop()
+    }
+}
+
+/// Floor pixels closer than `clearance` to a non-floor pixel bordering the floor (row-major
+/// `height x width`), or `None` when no pixel can be (clearance too small to matter).
+fn blocked_by_clearance(
+    mask: &Mask<'_>,
+    clearance: f64,
+    map: Option<&FloorMap>,
+) -> Option<Vec<bool>> {
+    let (h, w) = (mask.height(), mask.width());
+    // In pixels the nearest obstacle is at least 1 away: clearance <= 1 changes nothing.
+    let min_sq = (clearance * clearance).ceil() as u64;
+    if clearance == 0.0 || (map.is_none() && min_sq <= 1) {
+        return None;
+    }
+    // Non-floor pixels with a floor pixel among their 8 neighbours, in row order.
+    let border: Vec<(usize, usize)> = (0..h)
+        .into_par_iter()
+        .flat_map_iter(|r| {
+            (0..w)
+                .filter(move |&c| {
+                    !mask.floor(r, c)
+                        && (r.saturating_sub(1)..=(r + 1).min(h - 1)).any(|rr| {
+                            (c.saturating_sub(1)..=(c + 1).min(w - 1)).any(|cc| mask.floor(rr, cc))
+                        })
+                })
+                .map(move |c| (r, c))
+        })
+        .collect();
+    let shapes: Vec<Shape> = match map {
+        None => {
+            let reach = isqrt(min_sq - 1) as usize;
+            border
+                .iter()
+                .map(|&(r, c)| Shape::Disc {
+                    r,
+                    c,
+                    rows: (r.saturating_sub(reach), (r + reach).min(h - 1)),
+                    min_sq,
+                })
+                .collect()
+        }
+        Some(fm) => border
+            .par_iter()
+            .filter_map(|&(r, c)| Conic::around(fm, r, c, clearance, h))
+            .map(Shape::Conic)
+            .collect(),
+    };
+    // Rows in bands, one difference array per band: +1 where a shape's interval starts, -1 after
+    // it ends; a pixel is blocked where the running sum is positive.
+    let band = (h / (4 * rayon::current_num_threads().max(1))).max(16);
+    let mut blocked = vec![false; h * w];
+    blocked
+        .par_chunks_mut(band * w)
+        .enumerate()
+        .for_each(|(b, out)| {
+            let r0 = b * band;
+            let r1 = (r0 + band).min(h);
+            let mut diff = vec![0i32; (r1 - r0) * (w + 1)];
+            for s in &shapes {
+                let (lo, hi) = s.rows();
+                for r in lo.max(r0)..=hi.min(r1 - 1) {
+                    let base = (r - r0) * (w + 1);
+                    s.spans(r, w, &mut |x0, x1| {
+                        diff[base + x0] += 1;
+                        diff[base + x1 + 1] -= 1;
+                    });
+                }
+            }
+            for (r, row) in out.chunks_mut(w).enumerate() {
+                let mut acc = 0i32;
+                let d = &diff[r * (w + 1)..(r + 1) * (w + 1)];
+                for (o, &v) in row.iter_mut().zip(d) {
+                    acc += v;
+                    *o = acc > 0;
+                }
+            }
+        });
+    Some(blocked)
+}
+
+/// Floor of the square root of `v`, exact for every u64.
+fn isqrt(v: u64) -> u64 {
+    let mut s = (v as f64).sqrt() as u64;
+    while s * s > v {
+        s -= 1;
+    }
+    while (s + 1) * (s + 1) <= v {
+        s += 1;
+    }
+    s
+}
+
+/// The pixels nearer than the clearance to one border pixel.
+enum Shape {
+    /// Pixels: squared distance below `min_sq` (an integer, so the test is exact).
+    Disc {
+        r: usize,
+        c: usize,
+        rows: (usize, usize),
+        min_sq: u64,
+    },
+    /// Floor units: the image of the floor disc, row by row.
+    Conic(Conic),
+}
+
+impl Shape {
+    /// First and last image row the shape may cover.
+    fn rows(&self) -> (usize, usize) {
+        match self {
+            Shape::Disc { rows, .. } => *rows,
+            Shape::Conic(k) => k.rows,
+        }
+    }
+
+    /// Calls `f(x0, x1)` for each run of columns (inclusive, inside the image) of row `r`
+    /// covered by the shape.
+    fn spans(&self, r: usize, w: usize, f: &mut dyn FnMut(usize, usize)) {
+        match self {
+            Shape::Disc {
+                r: rq, c, min_sq, ..
+            } => {
+                let dr = r.abs_diff(*rq) as u64;
+                if dr * dr >= *min_sq {
+                    return;
+                }
+                let half = isqrt(min_sq - 1 - dr * dr) as usize;
+                f(c.saturating_sub(half), (c + half).min(w - 1));
+            }
+            Shape::Conic(k) => k.spans(r, w, f),
+        }
+    }
+}
+
+/// `{p : |H(p) - H(q)| < clearance}` for a border pixel q, as `a^2 + b^2 - e^2 < 0` with
+/// `(a, b, e) = M (x - qx, y - qy, 1)` (multiplied through by w^2, w of the goal's sign).
+struct Conic {
+    m: [[f64; 3]; 3],
+    /// Symmetric quadratic form `M0^T M0 + M1^T M1 - M2^T M2` in coordinates relative to q.
+    q: [[f64; 3]; 3],
+    qx: f64,
+    qy: f64,
+    rows: (usize, usize),
+}
+
+impl Conic {
+    /// The conic of border pixel (r, c); `None` when q maps behind the camera (not an obstacle
+    /// on the visible floor).
+    fn around(fm: &FloorMap, r: usize, c: usize, clearance: f64, h: usize) -> Option<Self> {
+        let (qx, qy) = (c as f64, r as f64);
+        let [fx, fy] = fm.map(qx, qy)?;
+        let hm = &fm.h;
+        // Rows of M in absolute pixel coordinates, then shifted to coordinates relative to q.
+        let abs = [
+            [hm[0] - fx * hm[6], hm[1] - fx * hm[7], hm[2] - fx * hm[8]],
+            [hm[3] - fy * hm[6], hm[4] - fy * hm[7], hm[5] - fy * hm[8]],
+            [clearance * hm[6], clearance * hm[7], clearance * hm[8]],
+        ];
+        let m = abs.map(|row| [row[0], row[1], row[0] * qx + row[1] * qy + row[2]]);
+        let mut q = [[0f64; 3]; 3];
+        for (i, qi) in q.iter_mut().enumerate() {
+            for (j, qij) in qi.iter_mut().enumerate() {
+                *qij = m[0][i] * m[0][j] + m[1][i] * m[1][j] - m[2][i] * m[2][j];
+            }
+        }
+        // Rows with solutions: where the row quadratic's discriminant is positive. Bounded when
+        // the x^2 coefficient is positive and the discriminant opens downwards in y.
+        let a = q[0][0];
+        let lead = q[0][1] * q[0][1] - a * q[1][1];
+        let all = (0usize, h - 1);
+        let rows = if a > 0.0 && lead < 0.0 {
+            let b = 2.0 * (q[0][1] * q[0][2] - a * q[1][2]);
+            let cc = q[0][2] * q[0][2] - a * q[2][2];
+            let disc = b * b - 4.0 * lead * cc;
+            if disc <= 0.0 {
+                return None;
+            }
+            let s = disc.sqrt();
+            let (y1, y2) = ((-b + s) / (2.0 * lead), (-b - s) / (2.0 * lead));
+            let (lo, hi) = (y1.min(y2) + qy - 1.0, y1.max(y2) + qy + 1.0);
+            if hi < 0.0 || lo > (h - 1) as f64 {
+                return None;
+            }
+            (
+                lo.max(0.0).floor() as usize,
+                hi.min((h - 1) as f64).ceil() as usize,
+            )
+        } else {
+            all
+        };
+        Some(Conic { m, q, qx, qy, rows })
+    }
+
+    /// Whether pixel centre (x, y) is strictly inside, evaluated directly.
+    #[inline]
+    fn inside(&self, x: f64, y: f64) -> bool {
+        let (dx, dy) = (x - self.qx, y - self.qy);
+        let [a, b, e] = self.m.map(|row| row[0] * dx + row[1] * dy + row[2]);
+        a * a + b * b < e * e
+    }
+
+    fn spans(&self, r: usize, w: usize, f: &mut dyn FnMut(usize, usize)) {
+        let y = r as f64;
+        let dy = y - self.qy;
+        let q = &self.q;
+        // a x'^2 + 2 b x' + c < 0 in x' = x - qx.
+        let a = q[0][0];
+        let b = q[0][1] * dy + q[0][2];
+        let c = q[1][1] * dy * dy + 2.0 * q[1][2] * dy + q[2][2];
+        let wmax = (w - 1) as f64;
+        let mut emit = |lo: f64, hi: f64| {
+            // Integer columns strictly inside (lo, hi) in absolute coordinates, clipped.
+            let lo = lo + self.qx;
+            let hi = hi + self.qx;
+            if hi < 0.0 || lo > wmax || lo >= hi {
+                return;
+            }
+            let mut x0 = if lo < 0.0 { 0 } else { lo.floor() as i64 + 1 };
+            let mut x1 = if hi > wmax {
+                w as i64 - 1
+            } else {
+                hi.ceil() as i64 - 1
+            };
+            // Settle the ends by the direct test (the roots carry rounding).
+            while x0 <= x1 && !self.inside(x0 as f64, y) {
+                x0 += 1;
+            }
+            while x0 > 0 && self.inside((x0 - 1) as f64, y) {
+                x0 -= 1;
+            }
+            while x1 >= x0 && !self.inside(x1 as f64, y) {
+                x1 -= 1;
+            }
+            while x1 + 1 < w as i64 && x1 >= x0 && self.inside((x1 + 1) as f64, y) {
+                x1 += 1;
+            }
+            if x0 <= x1 {
+                f(x0 as usize, x1 as usize);
+            }
+        };
+        if a.abs() <= f64::EPSILON * (b.abs() + c.abs()) {
+            // Linear: 2 b x' + c < 0.
+            if b > 0.0 {
+                emit(f64::NEG_INFINITY, -c / (2.0 * b));
+            } else if b < 0.0 {
+                emit(-c / (2.0 * b), f64::INFINITY);
+            } else if c < 0.0 {
+                emit(f64::NEG_INFINITY, f64::INFINITY);
+            }
+            return;
+        }
+        let disc = b * b - a * c;
+        if disc <= 0.0 {
+            if a < 0.0 {
+                emit(f64::NEG_INFINITY, f64::INFINITY);
+            }
+            return;
+        }
+        let s = disc.sqrt();
+        let (r1, r2) = {
+            let (u, v) = ((-b - s) / a, (-b + s) / a);
+            (u.min(v), u.max(v))
+        };
+        if a > 0.0 {
+            emit(r1, r2);
+        } else {
+            emit(f64::NEG_INFINITY, r1);
+            emit(r2, f64::INFINITY);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::edt::distance_transform;
+
+    fn run(m: &[u8], h: usize, w: usize, goal: [f64; 2], clearance: f64) -> Vec<f32> {
+        let mask = Mask::new(m, h, w).unwrap();
+        geodesic_distance(
+            &mask,
+            &GeodesicParams {
+                goal,
+                clearance,
+                floor_homography: None,
+            },
+        )
+        .unwrap()
+    }
+
+    /// Shortest path on a grid restricted to `cells`, with the pixel stencil and its rules.
+    fn stencil_path(cells: &std::collections::HashSet<(i32, i32)>, to: (i32, i32)) -> f64 {
+        let moves = pixel_stencil();
+        let mut dist = std::collections::HashMap::new();
+        dist.insert((0, 0), 0f64);
+        let mut heap = std::collections::BinaryHeap::new();
+        heap.push((std::cmp::Reverse(0u64), (0, 0)));
+        while let Some((std::cmp::Reverse(k), u)) = heap.pop() {
+            let d = f64::from_bits(k);
+            if d > dist[&u] {
+                continue;
+            }
+            for &(dx, dy) in &moves {
+                let ok = segment_pixels(dx, dy)
+                    .iter()
+                    .all(|&(i, j)| cells.contains(&(u.0 + i, u.1 + j)));
+                if !ok {
+                    continue;
+                }
+                let v = (u.0 + dx, u.1 + dy);
+                let nd = d + ((dx * dx + dy * dy) as f64).sqrt();
+                if nd < *dist.get(&v).unwrap_or(&f64::INFINITY) {
+                    dist.insert(v, nd);
+                    heap.push((std::cmp::Reverse(nd.to_bits()), v));
+                }
+            }
+        }
+        dist[&to]
+    }
+
+    #[test]
+    fn corridor_bound_holds_for_every_segment_up_to_64_pixels() {
+        // Inside a corridor that is exactly the pixels a straight segment meets, the stencil's
+        // path is at most 4.77 % longer than the segment (the bound the docs state).
+        let mut worst = (0f64, (0, 0));
+        for a in 1..=64i32 {
+            for b in 0..=a {
+                if gcd(a, b) != 1 {
+                    continue; // a multiple is a chain of its primitive segment
+                }
+                let mut cells: std::collections::HashSet<(i32, i32)> =
+                    segment_pixels(a, b).into_iter().collect();
+                cells.insert((0, 0));
+                let ratio = stencil_path(&cells, (a, b)) / ((a * a + b * b) as f64).sqrt();
+                if ratio > worst.0 {
+                    worst = (ratio, (a, b));
+                }
+            }
+        }
+        assert!(worst.0 <= 1.0477, "worst corridor {worst:?}");
+        assert_eq!(worst.1, (5, 4));
+    }
+
+    fn gcd(a: i32, b: i32) -> i32 {
+        if b == 0 {
+            a
+        } else {
+            gcd(b, a % b)
+        }
+    }
+
+    #[test]
+    fn empty_corridor_is_straight() {
+        let (h, w) = (5usize, 40usize);
+        let m = vec![1u8; h * w];
+        let d = run(&m, h, w, [0.0, 2.0], 0.0);
+        for c in 0..w {
+            assert_eq!(d[2 * w + c], c as f32, "column {c}");
+        }
+        // Open floor: within 2.75 % of the straight line, never below it.
+        for r in 0..h {
+            for c in 0..w {
+                let e = ((c * c + (r as i64 - 2).pow(2) as usize) as f64).sqrt();
+                let g = d[r * w + c] as f64;
+                assert!(
+                    g >= e - 1e-4 && g <= e * 1.0275 + 1e-4,
+                    "({r}, {c}): {g} vs {e}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn l_bend_goes_around_the_corner() {
+        // An L: a vertical arm (columns 0..3) and a horizontal arm (rows 17..20).
+        let (h, w) = (20usize, 20usize);
+        let mut m = vec![0u8; h * w];
+        for r in 0..h {
+            for c in 0..w {
+                if c < 3 || r >= 17 {
+                    m[r * w + c] = 1;
+                }
+            }
+        }
+        let d = run(&m, h, w, [1.0, 0.0], 0.0);
+        // From the top of the vertical arm to the end of the horizontal one: the any-angle path
+        // bends at the inner corner, pixel (2, 17) (x, y).
+        let ref_len = (1f64 + 17.0 * 17.0).sqrt() + (17f64 * 17.0 + 1.0).sqrt();
+        let g = d[18 * w + 19] as f64;
+        assert!(
+            g >= ref_len - 1e-3 && g <= ref_len * 1.0477,
+            "{g} vs {ref_len}"
+        );
+        // Far longer than the straight line through the wall.
+        assert!(g > 1.3 * (18f64 * 18.0 + 18.0 * 18.0).sqrt());
+        assert!(d[5 * w + 10].is_infinite());
+    }
+
+    #[test]
+    fn unreachable_pocket_is_infinite() {
+        let (h, w) = (12usize, 12usize);
+        let mut m = vec![1u8; h * w];
+        // A closed ring of wall around (8, 8); only touching diagonally at one corner, which
+        // must not be crossed.
+        for r in 5..12 {
+            for c in 5..12 {
+                if r == 5 || c == 5 {
+                    m[r * w + c] = 0;
+                }
+            }
+        }
+        m[5 * w + 5] = 1; // a diagonal gap (4, 4) -> (6, 6) through the corner: blocked
+        m[5 * w + 6] = 0;
+        let d = run(&m, h, w, [0.0, 0.0], 0.0);
+        for r in 6..12 {
+            for c in 6..12 {
+                assert!(d[r * w + c].is_infinite(), "({r}, {c}) reached");
+            }
+        }
+        assert!(d[5 * w + 5].is_finite());
+        assert!(d[11 * w + 4].is_finite());
+        assert!(d[5 * w + 4].is_finite());
+    }
+
+    #[test]
+    fn clearance_closes_a_gap() {
+        // Two rooms joined by a 5-pixel doorway: open at clearance 2, shut at clearance 3.5.
+        let (h, w) = (30usize, 41usize);
+        let mut m = vec![1u8; h * w];
+        for r in 0..h {
+            if !(12..17).contains(&r) {
+                m[r * w + 20] = 0;
+            }
+        }
+        let open = run(&m, h, w, [5.0, 14.0], 2.0);
+        assert!(open[14 * w + 35].is_finite());
+        let shut = run(&m, h, w, [5.0, 14.0], 3.5);
+        assert!(shut[14 * w + 35].is_infinite());
+        assert!(shut[14 * w + 10].is_finite());
+        // Passable exactly where the exact EDT is at least the clearance (same room).
+        let mask = Mask::new(&m, h, w).unwrap();
+        let edt = distance_transform(&mask);
+        for r in 0..h {
+            for c in 0..20 {
+                let i = r * w + c;
+                assert_eq!(shut[i].is_finite(), edt[i] >= 3.5, "({r}, {c})");
+            }
+        }
+    }
+
+    #[test]
+    fn similarity_homography_scales_the_pixel_result() {
+        let (h, w) = (30usize, 41usize);
+        let mut m = vec![1u8; h * w];
+        for r in 3..25 {
+            m[r * w + 20] = 0;
+        }
+        let px = run(&m, h, w, [5.0, 14.0], 0.0);
+        let (s, th) = (0.01f64, 0.3f64);
+        let hm = [
+            s * th.cos(),
+            -s * th.sin(),
+            1.0,
+            s * th.sin(),
+            s * th.cos(),
+            -2.0,
+            0.0,
+            0.0,
+            1.0,
+        ];
+        let mask = Mask::new(&m, h, w).unwrap();
+        let fl = geodesic_distance(
+            &mask,
+            &GeodesicParams {
+                goal: [5.0, 14.0],
+                clearance: 0.0,
+                floor_homography: Some(hm),
+            },
+        )
+        .unwrap();
+        // The same graph scaled by s, except that in floor units interior pixels also take the
+        // long moves: never longer, and both above the any-angle distance.
+        for (a, b) in px.iter().zip(&fl) {
+            assert_eq!(a.is_finite(), b.is_finite());
+            if a.is_finite() {
+                let (a, b) = (*a as f64 * s, *b as f64);
+                assert!(
+                    b <= a * (1.0 + 1e-5) + 1e-7 && b >= a / 1.0612 - 1e-7,
+                    "{a} vs {b}"
+                );
+            }
+        }
+    }
+
+    /// The graph of a mask, as `geodesic_distance` builds it, with the goal's padded index.
+    fn graph_of(
+        m: &[u8],
+        h: usize,
+        w: usize,
+        goal: [f64; 2],
+        hm: Option<[f64; 9]>,
+    ) -> (Graph, usize) {
+        let mask = Mask::new(m, h, w).unwrap();
+        let map = hm.map(|h| {
+            let gw = h[6] * goal[0] + h[7] * goal[1] + h[8];
+            FloorMap {
+                h,
+                side: gw.signum(),
+            }
+        });
+        let mut dirs = match &map {
+            None => pixel_stencil(),
+            Some(fm) => refined_stencil(&mask, fm, &|r, c| mask.floor(r, c)),
+        };
+        dirs.sort_by_key(|&(dx, dy)| dx * dx + dy * dy);
+        let short = if map.is_some() {
+            dirs.len()
+        } else {
+            dirs.iter()
+                .filter(|&&(dx, dy)| dx * dx + dy * dy <= 5)
+                .count()
+        };
+        let pad = dirs
+            .iter()
+            .map(|&(dx, dy)| dx.abs().max(dy.abs()))
+            .max()
+            .unwrap() as usize;
+        let (hp, wp) = (h + 2 * pad, w + 2 * pad);
+        let mut passable = vec![0u8; hp * wp];
+        for r in 0..h {
+            for c in 0..w {
+                passable[(r + pad) * wp + c + pad] = m[r * w + c];
+            }
+        }
+        let moves = dirs
+            .iter()
+            .enumerate()
+            .map(|(k, &(dx, dy))| Move {
+                dy,
+                long: k >= short,
+                off: dy as isize * wp as isize + dx as isize,
+                cost: ((dx * dx + dy * dy) as f64).sqrt() as f32,
+                los: segment_pixels(dx, dy)
+                    .into_iter()
+                    .map(|(i, j)| j as isize * wp as isize + i as isize)
+                    .collect(),
+            })
+            .collect();
+        let interior = interior_flags(&passable, hp, wp, pad);
+        let coords = map
+            .as_ref()
+            .map(|fm| floor_points(&mask, fm, goal, pad, wp, hp));
+        let g = Graph {
+            h,
+            w,
+            wp,
+            pad,
+            passable,
+            interior,
+            moves,
+            short,
+            coords,
+        };
+        let goal = (goal[1] as usize + pad) * wp + goal[0] as usize + pad;
+        (g, goal)
+    }
+
+    #[test]
+    fn sweeps_equal_dijkstra() {
+        let mut s = 11u64;
+        let persp = [0.02, 0.001, -3.0, 0.0005, -0.012, 4.0, 0.0002, 0.004, 1.0];
+        for trial in 0..60 {
+            let h = 8 + (lcg(&mut s) % 40) as usize;
+            let w = 8 + (lcg(&mut s) % 50) as usize;
+            let density = 2 + (trial % 4) as u64;
+            let mut m: Vec<u8> = (0..h * w)
+                .map(|_| u8::from(lcg(&mut s) % 10 >= density))
+                .collect();
+            let goal = [(w / 2) as f64, (h / 2) as f64];
+            m[h / 2 * w + w / 2] = 1;
+            let hm = (trial % 2 == 1).then_some(persp);
+            let (g, gi) = graph_of(&m, h, w, goal, hm);
+            let a = sweeps(&g, gi).expect("converges");
+            let b = dijkstra(&g, gi);
+            for (i, (x, y)) in a.iter().zip(&b).enumerate() {
+                assert_eq!(x.is_finite(), y.is_finite(), "trial {trial} pixel {i}");
+                if x.is_finite() {
+                    assert!(
+                        (x - y).abs() <= 1e-5 * (1.0 + y.abs()),
+                        "trial {trial} pixel {i}: {x} vs {y}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_maze_falls_back_to_dijkstra() {
+        // Vertical walls with gaps alternately at the bottom and the top: the path turns between
+        // down and up at every wall, more often than the sweeps allow.
+        let (h, w) = (12usize, 3 * 60 + 1);
+        let mut m = vec![1u8; h * w];
+        for k in 1..=60 {
+            let c = 3 * k - 1;
+            for r in 0..h {
+                let gap = if k % 2 == 1 { r == h - 1 } else { r == 0 };
+                if !gap {
+                    m[r * w + c] = 0;
+                }
+            }
+        }
+        let (g, gi) = graph_of(&m, h, w, [0.0, 0.0], None);
+        assert!(sweeps(&g, gi).is_none());
+        let want = dijkstra(&g, gi);
+        let got = run(&m, h, w, [0.0, 0.0], 0.0);
+        for r in 0..h {
+            for c in 0..w {
+                let v = want[(r + g.pad) * g.wp + c + g.pad];
+                assert_eq!(got[r * w + c].to_bits(), v.to_bits(), "({r}, {c})");
+            }
+        }
+        // Down and up 60 times: at least 60 * (h - 1) pixels long.
+        assert!(got[w - 1] > 60.0 * (h - 1) as f32);
+    }
+
+    fn lcg(seed: &mut u64) -> u64 {
+        *seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        *seed >> 33
+    }
+
+    #[test]
+    fn bad_arguments_name_themselves() {
+        let m = vec![1u8, 1, 0, 1, 1, 1, 1, 1, 1];
+        let mask = Mask::new(&m, 3, 3).unwrap();
+        let p = |goal, clearance, floor_homography| GeodesicParams {
+            goal,
+            clearance,
+            floor_homography,
+        };
+        let id = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
+        let cases = [
+            (p([f64::NAN, 0.0], 0.0, None), "goal_xy"),
+            (p([3.0, 0.0], 0.0, None), "goal_xy"),
+            (p([2.0, 0.0], 0.0, None), "goal_xy"),
+            (p([0.0, 0.0], 2.5, None), "goal_xy"),
+            (p([0.0, 0.0], -1.0, None), "clearance"),
+            (p([0.0, 0.0], f64::INFINITY, None), "clearance"),
+            (p([0.0, 0.0], 0.0, Some([0.0; 9])), "floor_homography"),
+            (p([0.0, 0.0], 0.0, Some([f64::NAN; 9])), "floor_homography"),
+            // The horizon (w = 0) is the line y = 1: the goal on it, or floor across it.
+            (
+                p(
+                    [0.0, 1.0],
+                    0.0,
+                    Some([1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 1.0, -1.0]),
+                ),
+                "floor_homography",
+            ),
+            (
+                p(
+                    [0.0, 0.0],
+                    0.0,
+                    Some([1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 1.0, -1.0]),
+                ),
+                "floor_homography",
+            ),
+        ];
+        for (params, arg) in cases {
+            let e = geodesic_distance(&mask, &params).unwrap_err();
+            assert_eq!(e.arg(), arg, "{params:?}: {e}");
+        }
+        assert!(geodesic_distance(&mask, &p([0.0, 0.0], 0.0, Some(id))).is_ok());
+    }
+}
