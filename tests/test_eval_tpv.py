@@ -501,7 +501,9 @@ def test_finished_frames_are_recorded_while_an_earlier_one_is_still_running(data
     # the pool stops); never the slow frame itself, each frame once
     ids = [r["frame_id"] for r in rows]
     assert len(ids) >= 3 and first not in ids and len(set(ids)) == len(ids)
-    assert all(not r["error"] for r in rows)
+    # every recorded row is the fallback's own answer (it may find no chain on a frame: its
+    # "no ... keypoint ..." error, a finished row, never the kill)
+    assert all(r["error"] is None or r["error"].startswith("no ") for r in rows)
 
 
 def test_public_eval_names_stay_functions_after_the_harnesses_load():

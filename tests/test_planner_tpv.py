@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import json
-import math
 
 import numpy as np
 import pytest
 
 from select2plan import floor_clearance
+from select2plan.keypoints import cost_to_go, sample_field
 from select2plan.planners import GeometricPlanner, TPVInput
 from select2plan.prompts import (
     TPV_ANSWER_SCHEMA,
@@ -105,10 +105,30 @@ def test_geometric_fallback_plans_a_safe_path(frames):
             line = a + np.linspace(0, 1, 50)[:, None] * (b - a)
             assert (edt[np.round(line[:, 1]).astype(int), np.round(line[:, 0]).astype(int)]
                     >= 14).all()
-        end = path[-1]
-        assert math.hypot(end[0] - f.goal.x, end[1] - f.goal.y) < math.hypot(
-            f.robot.x - f.goal.x, f.robot.y - f.goal.y)
+        # progress by the geodesic cost-to-go (pixels here: no homography), not straight line
+        ctg = cost_to_go(f.floor_mask, (f.goal.x, f.goal.y), clearance=14)
+        end_c, robot_c = sample_field(ctg, [path[-1], path[0]])
+        assert np.isfinite(end_c) and (end_c < robot_c or not np.isfinite(robot_c))
     assert planned >= 2
+
+
+def test_geometric_fallback_in_floor_units(frames):
+    """With the frame's homography the danger and edge tests use metres (0.25 m), so the far
+    side of the picture, where 14 px is half a metre, keeps its keypoints."""
+    f = frames[0]
+    H = np.asarray(f.image_to_floor)
+    inp = TPVInput(image=f.image, robot_xy=(f.robot.x, f.robot.y),
+                   goal=(f.goal.x, f.goal.y, f.goal.radius), floor_mask=f.floor_mask,
+                   floor_homography=H)
+    metric = GeometricPlanner().plan(inp, keypoints=f.keypoints)
+    pixels = GeometricPlanner().plan(inp_of(f), keypoints=f.keypoints)
+    assert metric.ok and " m from non-floor" in metric.explanation
+    assert " px from non-floor" in pixels.explanation
+    far = f.keypoints.xy[:, 1] < np.percentile(f.keypoints.xy[:, 1], 25)  # far rows
+    far_labels = {int(v) for v in f.keypoints.labels[far]}
+    assert len(far_labels & set(metric.dangerous)) < len(far_labels & set(pixels.dangerous))
+    with pytest.raises(ValueError, match="fallback_ratios"):
+        GeometricPlanner(fallback_ratios=(0.0,))
 
 
 # ---- the CLI, in process ------------------------------------------------------------------------
@@ -124,6 +144,9 @@ def test_demo_with_the_geometric_fallback(tmp_path, run_cli):
     assert plan["planner"] == "geometric-fallback" and plan["labels"]
     assert summary == json.loads((out / "run.json").read_text())
     assert summary["closed_loop"]["plans"] and not summary["closed_loop"]["collided"]
+    assert summary["reached"] and summary["closed_loop"]["reached"]  # the demo arrives
+    assert "closed loop: reached the goal" in stderr
+    assert "The robot reached the goal." in (out / "index.html").read_text()
     assert summary["memory"]["records"] == 12
     assert "offline-fallback" in summary["memory"]["embedder"]
     assert "offline fallback" in stderr and "--embedder swin" in stderr

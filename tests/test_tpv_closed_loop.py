@@ -74,9 +74,10 @@ def test_oracle_plans_are_driven_without_collision(world):
         for p in run.plans:
             assert p.frame is not None
             assert p.frame.robot.floor.x == pytest.approx(p.pose[0])
-            np.testing.assert_allclose(p.waypoints_image,
-                                       p.frame.keypoints.path(p.labels, include_robot=False),
-                                       atol=1e-3)
+            wp = p.frame.keypoints.path(p.labels, include_robot=False)
+            if p.goal_appended:  # the finish: the goal itself after the labels
+                wp = np.vstack([wp, [[p.frame.goal.x, p.frame.goal.y]]])
+            np.testing.assert_allclose(p.waypoints_image, wp, atol=1e-3)
         reached += run.reached
         if run.reached:
             end = run.poses[-1]
@@ -218,3 +219,94 @@ def test_cli_sim_tpv(tmp_path):
         with pytest.raises(SystemExit) as e:
             main(["sim", "tpv", "--out", str(tmp_path), *bad])
         assert e.value.code == 2
+
+
+# ---- reaching the goal (issue "Reaching the goal") ----------------------------------------------
+
+
+def _corridor_scene():
+    """A 6 m x 4 m room with a long box across it; the only way round is along the top."""
+    from select2plan.envs import tpv as ts
+
+    wall = ts.Cuboid((3.0, 1.3), (0.3, 2.6), 0.0, 1.0, 0.0, (100, 100, 100))
+    obs = ts.Obstacle("box", wall.footprint(), 1.0, (wall,))
+    cam = ts.PinholeCamera.look_at([3.0, -0.6, 4.0], [3.0, 2.2, 0.0], hfov_deg=85, width=640,
+                                   height=480)
+    room = np.array([[0, 0], [6, 0], [6, 4], [0, 4]], dtype=float)
+    return ts.TPVScene(room, [obs], cam, room="corridor", camera_id="corridor-cam")
+
+
+def test_a_goal_behind_an_obstacle_is_reached():
+    """The goal is straight behind a long box: the oracle drives around it (the cost-to-go),
+    finishes on the goal and never touches the box. (The fallback, which sees only the mask,
+    is tested on the seeded pairs below: the box hides the floor behind it from the camera.)"""
+    from select2plan.keypoints import KeypointParams
+
+    sc = _corridor_scene()
+    params = KeypointParams.default(sc.width, sc.height)
+    run = run_closed_loop(sc, (1.0, 1.0, 0.0), (5.0, 1.0), OracleTPVPlanner(sc), params=params,
+                          keep_frames=False)
+    assert run.reached and not run.collided, run.stop_reason
+    assert run.poses[:, 1].max() > 2.6 + sc.robot_radius  # over the top of the box
+    assert run.plans[-1].goal_appended
+    assert np.allclose(run.plans[-1].waypoints_floor[-1], (5.0, 1.0))
+    assert run.to_json()["plans"][-1]["goal_appended"] is True
+
+
+# seeded start/goal pairs with the goal behind furniture (blocked), from benches/closed_loop.py
+BLOCKED_PAIRS = [(1, 0), (4, 1), (7, 3)]
+
+
+@pytest.mark.parametrize("seed, index", BLOCKED_PAIRS)
+def test_seeded_goals_behind_furniture_are_reached(seed, index):
+    from select2plan.envs import generate_frames
+
+    f = list(generate_frames(index + 1, seed))[index]
+    assert f.ground_truth.blocked
+    sc = generate_scene(seed, 0, 0)
+    for p in (OracleTPVPlanner(sc, params=f.keypoint_params),
+              GeometricPlanner(keypoints=f.keypoint_params)):
+        run = run_closed_loop(sc, f.robot.floor, (f.goal.floor_x, f.goal.floor_y), p,
+                              params=f.keypoint_params, keep_frames=False)
+        assert run.reached and not run.collided, (p.name, run.stop_reason)
+
+
+def test_every_planner_finishes_on_the_goal(world):
+    """A planner that only ever names the keypoint nearest the goal (then nothing) still
+    arrives: the goal is appended once a plan ends within one ring spacing of it with a clear
+    segment, and an empty plan next to the goal drives straight onto it."""
+    scene, frames = world
+    f = frames[0]
+    goal_px = np.array([f.goal.x, f.goal.y])
+
+    def nearest(inp, kp):
+        d = np.hypot(*(kp.xy - goal_px).T)
+        robot_d = math.hypot(inp.robot_xy[0] - goal_px[0], inp.robot_xy[1] - goal_px[1])
+        return [int(kp.labels[np.argmin(d)])] if d.min() < robot_d - 1 else []
+
+    run = run_closed_loop(scene, f.robot.floor, (f.goal.floor_x, f.goal.floor_y),
+                          LabelPlanner(nearest), keep_frames=False)
+    assert run.reached and not run.collided, run.stop_reason
+    assert any(p.goal_appended for p in run.plans)
+    far = run_closed_loop(scene, f.robot.floor, (f.goal.floor_x, f.goal.floor_y),
+                          LabelPlanner(lambda inp, kp: []), keep_frames=False)
+    assert not far.reached and far.stop_reason == "the planner returned no labels"
+
+
+def test_cli_sim_tpv_with_the_geometric_fallback(tmp_path, capsys):
+    import json
+
+    from select2plan.cli import main
+
+    code = main(["sim", "tpv", "--planner", "geometric", "--out", str(tmp_path), "--seed", "1",
+                 "--frame", "0"])  # a goal behind furniture
+    out, err = capsys.readouterr()
+    doc = json.loads(out)  # one JSON document on stdout: run.json's content
+    assert doc == json.loads((tmp_path / "run.json").read_text())
+    assert doc["planner"] == "geometric-fallback" and "geometric fallback" in err
+    assert {"reached", "collided", "stop_reason"} <= set(doc)
+    assert code == (0 if doc["reached"] else 1)
+    assert doc["reached"] and not doc["collided"]
+    with pytest.raises(SystemExit) as e:
+        main(["sim", "tpv", "--planner", "nonsense", "--out", str(tmp_path)])
+    assert e.value.code == 2

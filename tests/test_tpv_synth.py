@@ -207,7 +207,7 @@ def test_ground_truth_path_is_collision_free_and_ends_nearest_the_goal(frames, s
         # starts next to the robot (ring 1 neighbourhood), hops between neighbours
         px = kp.path(gt.labels)
         hops = np.linalg.norm(np.diff(px, axis=0), axis=1)
-        assert (hops <= 1.5 * p.ring_spacing + 1e-3).all()
+        assert (hops <= ts.NEIGHBOUR_RINGS * p.ring_spacing + 1e-3).all()
         # ends at the reachable keypoint nearest the goal, close to it
         goal = np.array([fr.goal.floor_x, fr.goal.floor_y])
         d = {lab: np.linalg.norm(floor[lab] - goal) for lab in gt.reachable}
@@ -359,3 +359,62 @@ def test_synthetic_frame_converts_to_a_dataset_record(frames):
     bare = ts.generate_scene(0, 0, 0).render(fr.robot.floor)  # no goal, no ground truth
     with pytest.raises(ValueError, match="no ground truth"):
         bare.as_dataset_frame()
+
+
+# ---- cost-to-go ground truth and a generator that never dies (issue "Reaching the goal") -------
+
+
+def test_ground_truth_goes_around_by_cost_to_go_not_straight_line():
+    """Behind the long box the reachable keypoint nearest the goal in a straight line sits in
+    front of the box; the cost-to-go chain goes over the top and ends next to the goal."""
+    sc = _corridor_scene()
+    field = sc.cost_to_go((5.0, 1.0), sc.clearance_radius)
+    assert field is not None and field.shape == (sc.height, sc.width)
+    robot_px = sc.to_image([(1.0, 1.0)])[0]
+    c = field[int(round(robot_px[1])), int(round(robot_px[0]))]
+    # over the top of the box: at least up to y = 2.6 + clearance and back down
+    assert c > 2 * (2.6 + sc.clearance_radius - 1.0)
+    # the true traversable floor: no pixel inside the box's footprint
+    box_px = sc.to_image([(3.0, 1.0)])[0]
+    assert not sc.traversable_mask()[int(round(box_px[1])), int(round(box_px[0]))]
+    frame = sc.render((1.0, 1.0, 0.0), goal_floor=(5.0, 1.0))
+    gt = sc.ground_truth(frame, KeypointParams(ring_spacing=40.0, clearance=4.0)).ground_truth
+    assert gt.final_label is not None and gt.goal_distance < 0.6
+
+
+def test_generator_redraws_instead_of_dying(monkeypatch):
+    """Seed 11 (which used to die in room 1, camera 1): with a sampler that gives up after a
+    few attempts, frames are re-drawn from derived seeds and recorded, deterministically; a scene
+    that never yields a pair is replaced (ids ending in r<variant>) before the error."""
+    from select2plan.envs.tpv import generate as gen
+
+    base = gen._SampleConfig
+
+    def attempts(n):
+        monkeypatch.setattr(gen, "_SampleConfig", lambda: base(attempts=n))
+
+    attempts(1)
+    log_a: list = []
+    a = list(ts.generate_frames(3, 11, rooms=2, cameras=2, width=160, height=120,
+                                redraws=log_a))
+    log_b: list = []
+    b = list(ts.generate_frames(3, 11, rooms=2, cameras=2, width=160, height=120,
+                                redraws=log_b))
+    assert len(a) == 12 and log_a and log_a == log_b
+    assert [f.frame_id for f in a] == [f.frame_id for f in b]
+    assert all(np.array_equal(x.image, y.image) for x, y in zip(a, b, strict=True))
+    assert {"frame", "redraw", "reason"} <= set(next(r for r in log_a if "frame" in r))
+    for f in a:
+        assert f.ground_truth is not None and len(f.ground_truth.labels) >= 2
+    attempts(0)
+    log: list = []
+    with pytest.raises(gen.NoValidPairError, match="re-draws") as e:
+        list(ts.generate_frames(1, 11, rooms=1, cameras=1, width=64, height=48, redraws=log))
+    assert isinstance(e.value, RuntimeError)
+    assert [r["variant"] for r in log if "variant" in r] == list(range(1, gen.SCENE_REDRAWS + 1))
+    assert log[-1]["replaced_by"].endswith(f"r{gen.SCENE_REDRAWS}-cam00")
+    v1 = ts.generate_scene(11, 0, 0, variant=1)
+    assert v1.camera_id == "synth11-room00r1-cam00"
+    assert not np.array_equal(v1.floor_polygon, ts.generate_scene(11, 0, 0).floor_polygon)
+    with pytest.raises(ValueError, match="variant"):
+        ts.generate_scene(11, 0, 0, variant=-1)

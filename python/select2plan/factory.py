@@ -23,11 +23,12 @@ from select2plan.errors import InputError, ServiceError
 
 if TYPE_CHECKING:
     from select2plan.envs.fpv import CommandSet, FPVEnvironment
+    from select2plan.envs.tpv.scene import TPVScene
     from select2plan.keypoints import KeypointParams
     from select2plan.memory import Retriever
     from select2plan.planners import GeometricPlanner, TPVPlanner
     from select2plan.planners.fpv import FPVPlanner
-    from select2plan.planners.oracles import OracleFPVPlanner
+    from select2plan.planners.oracles import OracleFPVPlanner, OracleTPVPlanner
     from select2plan.vlm import Conversation, Validator, VLMClient, VLMReply
 
 
@@ -119,19 +120,25 @@ def building_embedder_spec(folder: str | Path, given: str | None = None) -> str:
 def make_tpv_planner(vlm: VLMConfig, retriever: Retriever | None, *,
                      horizon: int = DEFAULT_HORIZON, scenario: str = DEFAULT_SCENARIO,
                      keypoints: KeypointParams | None = None,
-                     cache: str | None = None, fail_fast: bool = False
-                     ) -> TPVPlanner | GeometricPlanner:
+                     cache: str | None = None, fail_fast: bool = False,
+                     scene: TPVScene | None = None
+                     ) -> TPVPlanner | GeometricPlanner | OracleTPVPlanner:
     """Select2Plan with a VLM (``TPVPlanner``), or the geometric fallback (a non-VLM baseline
-    with the same output) for ``kind="geometric"``, which ignores the retriever.
+    with the same output) for ``kind="geometric"``, which ignores the retriever, or for
+    ``kind="oracle"`` with a synthetic ``scene`` its ground truth (``OracleTPVPlanner``).
     ``fail_fast``: a service failure stops the caller (:class:`VLMServiceFailure`) instead of
-    becoming a failed plan; for commands whose result is one plan."""
+    becoming a failed plan; for commands whose result is one plan or one closed loop."""
     from select2plan.planners import GeometricPlanner, TPVPlanner
+    from select2plan.planners.oracles import OracleTPVPlanner
 
     if vlm.kind == "geometric":
         return GeometricPlanner(horizon=horizon, keypoints=keypoints)
     if vlm.kind == "oracle":
-        raise InputError("kind: 'oracle' is the FPV reference; a TPV planner is 'geometric', "
-                         "'gemini' or 'openai'")
+        if scene is not None:
+            return OracleTPVPlanner(scene, horizon=horizon, params=keypoints)
+        raise InputError("kind: 'oracle' is the FPV reference (in TPV only the synthetic "
+                         "world's, with its scene); a TPV planner is 'geometric', 'gemini' or "
+                         "'openai'")
     client = make_vlm_client(vlm, cache=cache)
     return TPVPlanner(FailFastClient(client) if fail_fast else client, retriever,
                       horizon=horizon, scenario=scenario, keypoints=keypoints)

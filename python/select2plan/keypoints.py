@@ -178,6 +178,104 @@ def shortest_paths(adjacency: Sequence[Sequence[tuple[int, float]]], source: int
     return dist, prev
 
 
+@dataclass(frozen=True)
+class ChainChoice:
+    """The keypoint chain a cost-to-go planner picks (node indices of the graph it was given).
+
+    ``nodes``: the chain from the source (excluded) to ``end``; ``length``: its graph length;
+    ``cost``: the cost-to-go at ``end``; ``dist``: every node's graph distance from the source
+    (inf where unreachable). ``end`` is None when no node makes progress.
+    """
+
+    end: int | None
+    nodes: tuple[int, ...]
+    length: float
+    cost: float
+    dist: npt.NDArray[np.float64]
+
+
+def best_chain(adjacency: Sequence[Sequence[tuple[int, float]]],
+               cost_to_go: npt.ArrayLike, source: int = 0) -> ChainChoice:
+    """The chain that minimises graph length + cost-to-go from its end (the ONE chain search
+    of the synthetic ground truth, the TPV oracle and the geometric fallback).
+
+    Dijkstra (:func:`shortest_paths`) from ``source``; candidate ends are reachable nodes with
+    a finite cost-to-go below the source's (progress) that no neighbour improves on (a chain
+    that could go on toward the goal is not finished); among them the least length + cost,
+    then the least cost, then the lowest index. Cost-to-go is a geodesic distance, so the sum
+    never falls along a chain: the choice is between ways around (left or right of a table),
+    not how far to go. ``end`` is None when no node makes progress.
+    """
+    cost = np.asarray(cost_to_go, dtype=np.float64).reshape(-1)
+    n = len(adjacency)
+    if cost.shape != (n,):
+        raise ValueError(f"cost_to_go: has {cost.size} values for {n} nodes")
+    dist, prev = shortest_paths(adjacency, source)
+    tol = 1e-9
+    base = cost[source]
+    ok = np.isfinite(dist) & np.isfinite(cost)
+    ok[source] = False
+    if math.isfinite(base):
+        ok &= cost < base - tol
+    cand = []
+    for v in np.flatnonzero(ok).tolist():
+        if not any(np.isfinite(dist[u]) and cost[u] < cost[v] - tol for u, _ in adjacency[v]):
+            cand.append(v)
+    if not cand:
+        return ChainChoice(end=None, nodes=(), length=0.0, cost=float(base), dist=dist)
+    arr = np.asarray(cand)
+    order = np.lexsort((arr, np.round(cost[arr], 9), np.round(dist[arr] + cost[arr], 9)))
+    end = int(arr[order[0]])
+    chain = []
+    v = end
+    while v != source and v >= 0:
+        chain.append(v)
+        v = int(prev[v])
+    return ChainChoice(end=end, nodes=tuple(chain[::-1]), length=float(dist[end]),
+                       cost=float(cost[end]), dist=dist)
+
+
+def cost_to_go(floor_mask: npt.ArrayLike, goal_xy: Sequence[float], *, clearance: float = 0.0,
+               floor_homography: npt.ArrayLike | None = None
+               ) -> npt.NDArray[np.float32] | None:
+    """Geodesic cost-to-go to ``goal_xy`` over the floor (``select2plan.geodesic_distance``)
+    for the robot's ``clearance`` (pixels, or floor units with ``floor_homography``).
+
+    Where the goal itself lacks that clearance (it stands near furniture) the clearance is
+    halved, then dropped, so the goal stays reachable; None when the goal pixel is outside
+    the image or off the floor, or refused even without clearance (callers fall back to
+    straight-line distance).
+    """
+    from select2plan import _core
+
+    mask = np.ascontiguousarray(np.asarray(floor_mask) != 0, dtype=np.uint8)
+    h, w = mask.shape
+    gx, gy = float(goal_xy[0]), float(goal_xy[1])
+    c, r = int(math.floor(gx + 0.5)), int(math.floor(gy + 0.5))
+    if not (0 <= r < h and 0 <= c < w) or not mask[r, c]:
+        return None
+    H = None if floor_homography is None else np.asarray(floor_homography, dtype=np.float64)
+    for clear in (float(clearance), float(clearance) / 2, 0.0):
+        try:
+            return _core.geodesic_distance(mask, (gx, gy), clearance=clear,
+                                           floor_homography=H)
+        except ValueError:
+            continue  # the goal lacks this clearance (or is refused): try with less
+    return None
+
+
+def sample_field(field: npt.NDArray[np.float32], xy: npt.ArrayLike) -> npt.NDArray[np.float64]:
+    """Values of a per-pixel field at points (x, y) (nearest pixel; inf outside the image)."""
+    pts = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    h, w = field.shape
+    c = np.floor(pts[:, 0] + 0.5).astype(np.int64)
+    r = np.floor(pts[:, 1] + 0.5).astype(np.int64)
+    inside = (c >= 0) & (c < w) & (r >= 0) & (r < h)
+    out = np.full(len(pts), np.inf)
+    out[inside] = field[r[inside], c[inside]]
+    return out
+
+
 _PARAM_KEYS = ("ring_spacing", "point_spacing", "max_radius", "clearance", "start_angle",
                "on_floor")
 
@@ -270,5 +368,6 @@ class KeypointParams:
             floor_homography=H)
 
 
-__all__ = ["DEFAULT_CLEARANCE", "DEFAULT_RING_SPACING", "DEFAULT_WIDTH", "KeypointParams",
-           "Keypoints", "concentric_keypoints", "shortest_paths"]
+__all__ = ["DEFAULT_CLEARANCE", "DEFAULT_RING_SPACING", "DEFAULT_WIDTH", "ChainChoice",
+           "KeypointParams", "Keypoints", "best_chain", "concentric_keypoints", "cost_to_go",
+           "sample_field", "shortest_paths"]

@@ -106,12 +106,14 @@ def floats(*counts: int) -> Callable[[str], tuple[float, ...]]:
 
 
 def add_vlm_options(p: argparse.ArgumentParser, *, kinds: tuple[str, ...] = (
-        "geometric", "gemini", "openai"), default: str = "geometric") -> None:
-    """--vlm, --model, --base-url, --timeout, --max-retries, --max-repairs."""
+        "geometric", "gemini", "openai"), default: str = "geometric", flag: str = "--vlm",
+        oracle_help: str = "the privileged shortest-path reference, no VLM") -> None:
+    """--vlm (or ``flag``; the value lands in ``args.vlm``), --model, --base-url, --timeout,
+    --max-retries, --max-repairs."""
     fallback = {"geometric": "the geometric fallback, a non-VLM baseline",
-                "oracle": "the privileged shortest-path reference, no VLM"}
+                "oracle": oracle_help}
     none_kinds = ", ".join(f"{k} ({fallback[k]})" for k in kinds if k in fallback)
-    p.add_argument("--vlm", choices=kinds, default=default,
+    p.add_argument(flag, dest="vlm", choices=kinds, default=default,
                    help=f"planner: {none_kinds}, gemini (GEMINI_API_KEY), openai (any "
                    f"OpenAI-compatible server: vLLM, Ollama, llama.cpp) (default: {default})")
     p.add_argument("--model", default=_VLM.model,
@@ -196,9 +198,10 @@ def add_output_option(p: argparse.ArgumentParser, default: str | None, *,
         p.add_argument("--out", default=default, help=f"{help} (default: {default})")
 
 
-def add_seed_option(p: argparse.ArgumentParser, help: str = "random seed") -> None:
-    """--seed (default 0)."""
-    p.add_argument("--seed", type=int, default=0, help=f"{help} (default: 0)")
+def add_seed_option(p: argparse.ArgumentParser, help: str = "random seed", *,
+                    default: int = 0) -> None:
+    """--seed (default 0 unless a command has its own)."""
+    p.add_argument("--seed", type=int, default=default, help=f"{help} (default: {default})")
 
 
 # ---- configs from options --------------------------------------------------------------------

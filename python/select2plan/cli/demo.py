@@ -75,8 +75,13 @@ class _Recording:
         return p
 
 
+#: The demo's default seed: a room where the geometric fallback reaches the goal (it does on 7 of
+#: seeds 0-9; on seed 0 it stops short).
+DEMO_SEED = 1
+
+
 def run(out: Path, *, vlm: VLMConfig | None = None, retrieval: RetrievalConfig | None = None,
-        loop: ClosedLoopConfig | None = None, seed: int = 0) -> dict[str, Any]:
+        loop: ClosedLoopConfig | None = None, seed: int = DEMO_SEED) -> dict[str, Any]:
     """Runs the demo and writes its outputs to ``out``; returns the summary (also written to
     ``out/run.json``)."""
     from select2plan._deps import cv2_module
@@ -94,8 +99,8 @@ def run(out: Path, *, vlm: VLMConfig | None = None, retrieval: RetrievalConfig |
     loop = loop or ClosedLoopConfig(max_plans=DEMO_MAX_PLANS)
     if vlm.kind == "geometric":
         say("select2plan demo: no VLM configured, so the planner is the GEOMETRIC FALLBACK "
-            "(a non-VLM baseline: shortest safe path over the keypoints); pass --vlm gemini "
-            "or --vlm openai to plan with a VLM.")
+            "(a non-VLM baseline: the safe keypoint chain of least length + geodesic "
+            "cost-to-go to the goal); pass --vlm gemini or --vlm openai to plan with a VLM.")
     else:
         say(f"select2plan demo: Select2Plan with the {vlm.kind} model {vlm.model_id}"
             + (f" at {vlm.base_url}" if vlm.base_url else ""))
@@ -133,13 +138,16 @@ def run(out: Path, *, vlm: VLMConfig | None = None, retrieval: RetrievalConfig |
         # 3. the live room and frame, and the first plan
         _stage(3, "live frame: a new room; planning")
         # the sampled start/goal (of the first four) with the longest ground-truth path
-        frame = max(generate_frames(4, seed, rooms=1, cameras=1),
+        redraws: list[dict[str, Any]] = []
+        frame = max(generate_frames(4, seed, rooms=1, cameras=1, redraws=redraws),
                     key=lambda f: f.ground_truth.path_length if f.ground_truth else 0.0)
-        scene = generate_scene(seed, 0, 0)
+        scene = generate_scene(seed, 0, 0, variant=max(
+            (int(r["variant"]) for r in redraws if "variant" in r), default=0))
         assert frame.goal is not None and frame.keypoints is not None
         goal = (frame.goal.x, frame.goal.y, frame.goal.radius)
         inp = TPVInput(image=frame.image, robot_xy=(frame.robot.x, frame.robot.y), goal=goal,
-                       floor_mask=frame.floor_mask, room=frame.room)
+                       floor_mask=frame.floor_mask, room=frame.room,
+                       floor_homography=frame.image_to_floor)
         first: Plan = planner.plan(inp, keypoints=frame.keypoints)
         ann = annotate_tpv(frame.image, frame.keypoints, goal=goal).image.copy()
         if first.labels:
@@ -154,7 +162,7 @@ def run(out: Path, *, vlm: VLMConfig | None = None, retrieval: RetrievalConfig |
         recorder = _Recording(planner)
         run_ = run_closed_loop(scene, frame.robot.floor, (frame.goal.floor_x, frame.goal.floor_y),
                                recorder, replan_after=loop.replan_after, dt=loop.dt,
-                               max_plans=loop.max_plans,
+                               max_plans=loop.max_plans, params=frame.keypoint_params,
                                tracker=loop.gains.as_kwargs() or None)
         if run_.plans:
             cv2.imwrite(str(out / "run.png"), draw_closed_loop(scene, run_))
@@ -168,7 +176,8 @@ def run(out: Path, *, vlm: VLMConfig | None = None, retrieval: RetrievalConfig |
         for p in [first, *plans]:
             usage = usage + p.usage
         summary: dict[str, Any] = {
-            "planner": first.planner, "first_plan": first.to_json(),
+            "planner": first.planner, "seed": seed, "reached": run_.reached,
+            "collided": run_.collided, "first_plan": first.to_json(),
             "closed_loop": {k_: v for k_, v in run_.to_json().items() if k_ != "poses"},
             "usage": usage.to_json(),
             "memory": {"records": len(retriever), "embedder": retriever.embedder.id,
@@ -192,6 +201,9 @@ def _write_html(path: Path, summary: dict[str, Any], vlm: str) -> None:
     loop = summary["closed_loop"]
     note = ("The planner is the geometric fallback (no VLM)." if vlm == "geometric" else
             f"The planner is Select2Plan with {html.escape(plan['planner'])}.")
+    verdict = ("The robot reached the goal." if loop["reached"] else
+               "The robot collided." if loop["collided"] else
+               "The robot did NOT reach the goal.")
     rows = "".join(f"<tr><td>{i + 1}</td><td>{html.escape(str(p['labels']))}</td></tr>"
                    for i, p in enumerate(loop["plans"]))
     path.write_text(f"""<!doctype html><html><head><meta charset="utf-8">
@@ -204,8 +216,9 @@ experiences, embedded with {html.escape(summary['memory']['embedder'])}.</p>
 <p>Labels {html.escape(str(plan['labels']))}; dangerous {html.escape(str(plan['dangerous']))};
 {html.escape(plan['explanation'])} {html.escape(plan['error'] or '')}</p>
 <h2>Retrieved experiences (MMR)</h2><img src="retrieved.png">
-<h2>Closed loop</h2><p>{html.escape(loop['stop_reason'])}: {len(loop['plans'])} plans,
-{loop['time_s']} s, {loop['path_length']} m.</p><img src="run.png">
+<h2>Closed loop</h2><p><b>{verdict}</b> ({html.escape(loop['stop_reason'])}):
+{len(loop['plans'])} plans, {loop['time_s']} s, {loop['path_length']} m driven,
+{loop['goal_distance']} m from the goal at the end.</p><img src="run.png">
 <table><tr><th>plan</th><th>labels</th></tr>{rows}</table>
 <p>Prompts and answers: <a href="transcript.json">transcript.json</a>; everything:
 <a href="run.json">run.json</a>.</p></body></html>""")
@@ -244,7 +257,7 @@ def add_parsers(sub: Any) -> None:
     d.add_argument("--max-plans", type=positive_int, default=DEMO_MAX_PLANS,
                    help=f"stop the closed loop after this many plans (default: "
                    f"{DEMO_MAX_PLANS})")
-    add_seed_option(d)
+    add_seed_option(d, "seed of the synthetic rooms", default=DEMO_SEED)
     add_cache_options(d)
     d.set_defaults(func=demo)
 

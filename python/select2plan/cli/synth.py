@@ -35,11 +35,12 @@ def synth_tpv(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     blocked, lengths = 0, []
     bar = progress("synth tpv")
+    redraws: list[dict[str, Any]] = []
     with TPVDatasetWriter(args.out, overwrite=args.overwrite, meta=meta) as writer:
         bar(0, total)
         frames = generate_frames(args.frames, args.seed, rooms=args.rooms, cameras=args.cameras,
                                  width=args.width, height=args.height,
-                                 blocked_fraction=args.blocked_fraction)
+                                 blocked_fraction=args.blocked_fraction, redraws=redraws)
         for i, frame in enumerate(frames, start=1):
             writer.add_frame(frame)
             gt = frame.ground_truth
@@ -47,6 +48,18 @@ def synth_tpv(args: argparse.Namespace) -> int:
             blocked += gt.blocked
             lengths.append(len(gt.labels))
             bar(i, total)
+        # replaced scenes and re-drawn frames, recorded in dataset.json (written on close)
+        writer.meta["redraws"] = [{k: v for k, v in r.items() if k != "description"}
+                                  for r in redraws]
+        ids = [sc.camera_id for sc in scenes]
+        for r in redraws:
+            if "scene" in r and r["scene"] in ids:
+                k = ids.index(r["scene"])
+                ids[k] = r["replaced_by"]
+                writer.meta["scenes"][k] = r["description"]
+        if redraws:
+            say(f"re-drew {len(redraws)} frame(s) or scene(s) that had no valid robot/goal "
+                "pair (listed in dataset.json under redraws)")
     seconds = time.perf_counter() - start
     mean_len = sum(lengths) / max(1, len(lengths))
     say(f"wrote {total} frames ({args.rooms} rooms x {args.cameras} cameras x {args.frames} "

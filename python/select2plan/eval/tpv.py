@@ -153,7 +153,7 @@ class TPVEvaluation:
                            goal=(rec.goal.x, rec.goal.y, rec.goal.radius),
                            floor_mask=ds.floor_mask(rec), room=rec.room,
                            episode=rec.episode or f"{name}/{rec.id}",
-                           uid=f"tpv-dataset:{name}/{rec.id}")
+                           uid=f"tpv-dataset:{name}/{rec.id}", floor_homography=rec.homography)
             plan = planner.plan(inp, keypoints=kp)
             pred = [int(v) for v in plan.labels]
             error = plan.error

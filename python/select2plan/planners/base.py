@@ -28,7 +28,9 @@ from select2plan.vlm.base import Conversation, Usage
 @dataclass(frozen=True)
 class TPVInput:
     """One frame to plan for: BGR image, robot pixel (x, y), goal (x, y, radius) in pixels,
-    floor mask (True = floor). ``room`` / ``episode`` / ``uid`` feed the retrieval scenarios."""
+    floor mask (True = floor). ``room`` / ``episode`` / ``uid`` feed the retrieval scenarios;
+    ``floor_homography`` (3x3 image pixel -> floor plane, when known) lets geometric planners
+    measure clearance and cost-to-go in floor units."""
 
     image: npt.NDArray[np.uint8]
     robot_xy: tuple[float, float]
@@ -37,6 +39,7 @@ class TPVInput:
     room: str | None = None
     episode: str | None = None
     uid: str | None = None
+    floor_homography: npt.NDArray[np.float64] | None = None
 
 
 @dataclass

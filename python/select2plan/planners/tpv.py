@@ -9,14 +9,23 @@ validated :class:`Plan` (labels, pixel path, dangerous labels, explanation, usag
 from __future__ import annotations
 
 import json
-import math
 import time
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
 
-from select2plan.keypoints import KeypointParams, Keypoints, shortest_paths
+from select2plan._deps import cv2_module
+from select2plan.keypoints import (
+    ChainChoice,
+    KeypointParams,
+    Keypoints,
+    best_chain,
+    cost_to_go,
+    sample_field,
+    shortest_paths,
+)
 from select2plan.planners.base import Plan, TPVInput, transcript_json
 from select2plan.prompts.tpv import PromptTemplates
 from select2plan.vlm.base import VLMClient, VLMError
@@ -39,87 +48,174 @@ def _keypoints_of(settings: KeypointParams, inp: TPVInput) -> Keypoints:
 
 
 class GeometricPlanner:
-    """The geometric fallback: the shortest safe path over the keypoints to the one nearest the
-    goal, from the floor mask alone. A non-VLM baseline (and the zero-model reference), not
-    Select2Plan: it knows only the mask, so obstacles the mask misses are invisible to it.
+    """The geometric fallback: the safe keypoint chain that minimises path length + geodesic
+    cost-to-go to the goal from its end, from the floor mask alone. A non-VLM baseline (and the
+    zero-model reference), not Select2Plan: it knows only the mask, so obstacles the mask misses
+    are invisible to it.
 
-    A keypoint is dangerous when its exact distance to non-floor is below ``danger_px``; edges
-    join keypoints (and the robot) closer than ``neighbour`` ring spacings whose straight
-    segment keeps ``danger_px`` from non-floor at every pixel along it.
+    With the frame's image -> floor homography (``TPVInput.floor_homography``) clearance is in
+    floor units: a keypoint is dangerous when its floor distance to non-floor is below
+    ``clearance_m`` (robot radius + margin), edges join keypoints (and the robot) closer than
+    ``neighbour`` ring spacings whose straight segment keeps ``clearance_m`` at every pixel
+    along it, and the cost-to-go (``select2plan.geodesic_distance``, computed once per frame)
+    keeps it too. Without one the same tests use ``danger_px`` pixels. Where no chain gets
+    nearer the goal, the search is tried again at each of ``fallback_ratios`` of that clearance
+    (0.8 of 0.25 m is the synthetic robot's radius): the mask over-states furniture, whose
+    occluded floor it counts as obstacle, so a pinched passage is often wide enough. The chain
+    search is
+    the one the synthetic ground truth uses (:func:`select2plan.keypoints.best_chain`).
     """
 
     name = "geometric-fallback"
 
     def __init__(self, *, keypoints: KeypointParams | None = None, danger_px: float = 14.0,
-                 neighbour: float = 1.6, horizon: int = 4) -> None:
-        if not (danger_px >= 0 and neighbour > 0 and horizon >= 1):
-            raise ValueError("danger_px >= 0, neighbour > 0 and horizon >= 1 are required")
+                 clearance_m: float = 0.25, fallback_ratios: tuple[float, ...] = (0.8,),
+                 neighbour: float = 2.5, horizon: int = 4) -> None:
+        if not (danger_px >= 0 and clearance_m >= 0 and all(0 < r <= 1 for r in fallback_ratios)
+                and neighbour > 0 and horizon >= 1):
+            raise ValueError("danger_px >= 0, clearance_m >= 0, fallback_ratios in (0, 1], "
+                             "neighbour > 0 and horizon >= 1 are required")
         self.settings = keypoints or KeypointParams.default()
         self.danger_px = danger_px
+        self.clearance_m = clearance_m
+        self.fallback_ratios = tuple(float(r) for r in fallback_ratios)
         self.neighbour = neighbour
         self.horizon = horizon
 
     def plan(self, inp: TPVInput, keypoints: Keypoints | None = None) -> Plan:
-        """The shortest safe keypoint path toward the goal (an error when none gets nearer)."""
-        from select2plan import floor_clearance
-
+        """The safe keypoint chain toward the goal by cost-to-go (an error when none gets
+        nearer)."""
         t0 = time.perf_counter()
         kp = keypoints if keypoints is not None else _keypoints_of(self.settings, inp)
-        edt = floor_clearance(inp.floor_mask)
-        h, w = edt.shape
-
-        def clear_at(xy: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
-            c = np.clip(np.floor(xy[:, 0] + 0.5).astype(int), 0, w - 1)
-            r = np.clip(np.floor(xy[:, 1] + 0.5).astype(int), 0, h - 1)
-            return edt[r, c]
-
+        H = inp.floor_homography
+        clear_at = _clearance_probe(inp.floor_mask, H)
+        full = self.clearance_m if H is not None else self.danger_px
+        unit = "m" if H is not None else "px"
         pts = np.vstack([np.asarray(inp.robot_xy, np.float64)[None],
                          kp.xy.astype(np.float64)])
-        danger = clear_at(pts[1:]) < self.danger_px
-        dangerous = [int(v) for v in kp.labels[danger]]
-        node_ok = np.concatenate([[True], ~danger])
+        kp_clear = clear_at(pts[1:])
+        dangerous = [int(v) for v in kp.labels[kp_clear < full]]
+        floor_pts = _to_floor(H, pts) if H is not None else pts
+        layout = pts
+        if self.settings.on_floor and kp.floor_xy is not None:
+            layout = np.vstack([floor_pts[:1], kp.floor_xy.astype(np.float64)])
+        goal = (float(inp.goal[0]), float(inp.goal[1]))
+        goal_floor = _to_floor(H, np.asarray([goal]))[0] if H is not None else np.asarray(goal)
+        labels: list[int] = []
+        error: str | None = ("no keypoint is reachable from the robot without passing near "
+                             "an obstacle")
+        used = full
+        # the mask over-states obstacles (occlusion makes furniture look bigger): where nothing
+        # gets nearer at the full clearance, try the smaller ones
+        for clear in dict.fromkeys((full, *(full * r for r in self.fallback_ratios))):
+            choice, reached = self._search(inp, pts, layout, floor_pts, clear_at, kp_clear,
+                                           clear, goal, goal_floor, H)
+            used = clear
+            if choice.end is not None:
+                labels = [int(kp.labels[v - 1]) for v in choice.nodes][: self.horizon]
+                error = None
+                break
+            if reached:
+                error = "no reachable keypoint is nearer the goal than the robot"
+        expl = ("Geometric fallback (no VLM): the keypoint chain that keeps "
+                f"{used:g} {unit} from non-floor and minimises its length plus the "
+                "geodesic cost-to-go to the goal.")
+        return Plan(labels=labels, pixel_path=kp.path(labels), dangerous=dangerous,
+                    explanation=expl, planner=self.name, keypoints=kp,
+                    latency_s=time.perf_counter() - t0, error=error)
+
+    def _search(self, inp: TPVInput, pts: npt.NDArray[np.float64],
+                layout: npt.NDArray[np.float64], floor_pts: npt.NDArray[np.float64],
+                clear_at: Callable[[npt.NDArray[np.float64]], npt.NDArray[np.float64]],
+                kp_clear: npt.NDArray[np.float64], clear: float, goal: tuple[float, float],
+                goal_floor: npt.NDArray[np.float64], H: npt.NDArray[np.float64] | None
+                ) -> tuple[ChainChoice, bool]:
+        """The keypoint graph at one clearance and its best chain; whether any keypoint is
+        reachable."""
         n = len(pts)
+        node_ok = np.concatenate([[True], kp_clear >= clear])
         radius = self.neighbour * self.settings.ring_spacing
-        adj: list[list[tuple[int, float]]] = [[] for _ in range(n)]
         robot_clear = float(clear_at(pts[:1])[0])
+        adj: list[list[tuple[int, float]]] = [[] for _ in range(n)]
         for i in range(n):
             if not node_ok[i]:
                 continue
-            d = np.hypot(*(pts[i + 1:] - pts[i]).T)
+            d = np.hypot(*(layout[i + 1:] - layout[i]).T)
             for j in (np.flatnonzero((d <= radius) & node_ok[i + 1:]) + i + 1).tolist():
-                seg_len = float(np.hypot(*(pts[j] - pts[i])))
-                steps = max(2, int(seg_len) + 1)
+                seg_px = float(np.hypot(*(pts[j] - pts[i])))
+                steps = max(2, int(seg_px) + 1)
                 line = pts[i] + np.linspace(0, 1, steps)[:, None] * (pts[j] - pts[i])
-                need = min(self.danger_px, robot_clear) if i == 0 else self.danger_px
-                if (clear_at(line) >= need).all():
-                    adj[i].append((j, seg_len))
-                    adj[j].append((i, seg_len))
-        dist, prev = shortest_paths(adj)
-        gx, gy = inp.goal[0], inp.goal[1]
-        reach = np.flatnonzero(np.isfinite(dist[1:])) + 1
-        labels: list[int] = []
-        error = None
-        if len(reach):
-            gd = np.hypot(pts[reach, 0] - gx, pts[reach, 1] - gy)
-            robot_gd = math.hypot(pts[0, 0] - gx, pts[0, 1] - gy)
-            best = int(reach[np.lexsort((reach, gd))[0]])
-            if float(np.min(gd)) < robot_gd:
-                chain = []
-                v = best
-                while v > 0:
-                    chain.append(int(kp.labels[v - 1]))
-                    v = int(prev[v])
-                labels = chain[::-1][: self.horizon]
-            else:
-                error = "no reachable keypoint is nearer the goal than the robot"
-        else:
-            error = "no keypoint is reachable from the robot without passing near an obstacle"
-        path = kp.path(labels) if labels else kp.path([])
-        expl = ("Geometric fallback (no VLM): shortest path over keypoints that keep "
-                f"{self.danger_px:g} px from non-floor, toward the keypoint nearest the goal.")
-        return Plan(labels=labels, pixel_path=path, dangerous=dangerous, explanation=expl,
-                    planner=self.name, keypoints=kp, latency_s=time.perf_counter() - t0,
-                    error=error)
+                c = clear_at(line)
+                if i == 0:
+                    # the robot stands on free floor: what looks like non-floor right next to it
+                    # is the shadow of furniture it is behind, so the first ``clear`` of its
+                    # edges is exempt, and the rest keeps what the robot has (up to ``clear``)
+                    fl = _to_floor(H, line) if H is not None else line
+                    away = np.hypot(*(fl - floor_pts[0]).T) >= clear
+                    ok = bool((c[away] >= min(clear, robot_clear)).all())
+                else:
+                    ok = bool((c >= clear).all())
+                if ok:
+                    w = float(np.hypot(*(floor_pts[j] - floor_pts[i])))
+                    adj[i].append((j, w))
+                    adj[j].append((i, w))
+        reach = np.flatnonzero(np.isfinite(shortest_paths(adj)[0][1:])) + 1
+        if not len(reach):
+            return best_chain(adj, np.zeros(n)), False
+        cost = np.full(n, np.inf)
+        # the mask may pinch a passage the robot fits through: when no reachable keypoint sees
+        # the goal at this clearance, the cost-to-go asks with less
+        for ctg_clear in (clear, clear / 2, 0.0):
+            field = cost_to_go(inp.floor_mask, goal, clearance=ctg_clear, floor_homography=H)
+            if field is None:
+                break
+            cost = sample_field(field, pts)
+            if np.isfinite(cost[reach]).any():
+                break
+        if not np.isfinite(cost[reach]).any():  # the goal is cut off: get as near as possible
+            cost = np.hypot(*(floor_pts - goal_floor).T)
+        return best_chain(adj, cost), True
+
+
+def _to_floor(H: npt.NDArray[np.float64] | None, xy: npt.NDArray[np.float64]
+              ) -> npt.NDArray[np.float64]:
+    """Image points -> floor points through ``H`` (image -> floor)."""
+    assert H is not None
+    p = np.column_stack([xy, np.ones(len(xy))]) @ np.asarray(H, np.float64).T
+    return p[:, :2] / p[:, 2:3]
+
+
+def _clearance_probe(floor_mask: npt.NDArray[np.bool_], H: npt.NDArray[np.float64] | None
+                     ) -> Callable[[npt.NDArray[np.float64]], npt.NDArray[np.float64]]:
+    """points (x, y) -> clearance at their pixel: the exact distance transform in pixels, or,
+    with ``H``, the floor distance to the nearest non-floor pixel (nearest in the image)."""
+    from select2plan import floor_clearance
+
+    mask = np.asarray(floor_mask) != 0
+    edt = floor_clearance(mask)
+    h, w = edt.shape
+    if H is not None:
+        cv2 = cv2_module()
+        m8 = mask.astype(np.uint8)
+        _, lab = cv2.distanceTransformWithLabels(m8, cv2.DIST_L2, cv2.DIST_MASK_PRECISE,
+                                                 labelType=cv2.DIST_LABEL_PIXEL)
+        zeros = np.argwhere(~mask)  # raster order: label k is zeros[k - 1]
+        if len(zeros):
+            zero_floor = _to_floor(H, zeros[:, ::-1].astype(np.float64))
+
+    def clear_at(xy: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+        c = np.clip(np.floor(xy[:, 0] + 0.5).astype(int), 0, w - 1)
+        r = np.clip(np.floor(xy[:, 1] + 0.5).astype(int), 0, h - 1)
+        if H is None:
+            return edt[r, c].astype(np.float64)
+        if not len(zeros):
+            return np.full(len(xy), np.inf)
+        on = mask[r, c]
+        near = zero_floor[np.maximum(lab[r, c], 1) - 1]
+        d = np.hypot(*(_to_floor(H, xy) - near).T)
+        return np.where(on, d, 0.0)
+
+    return clear_at
 
 
 class TPVPlanner:

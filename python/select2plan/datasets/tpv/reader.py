@@ -17,7 +17,7 @@ from select2plan._deps import cv2_module
 from select2plan.datasets.tpv.images import image_size, read_mask
 from select2plan.datasets.tpv.schema import (
     FORMAT_NAME,
-    FORMAT_VERSION,
+    READABLE_VERSIONS,
     TPVDatasetError,
     TPVRecord,
     check_record,
@@ -177,9 +177,10 @@ def load_tpv_dataset(path: str | Path, *, on_error: str = "raise") -> TPVDataset
     if isinstance(version, bool) or not isinstance(version, int):
         raise TPVDatasetError(f"must be an integer, got {version!r}", field="version",
                               where=where)
-    if version != FORMAT_VERSION:
-        raise TPVDatasetError(f"{version} is not supported (this select2plan reads version "
-                              f"{FORMAT_VERSION})", field="version", where=where)
+    if version not in READABLE_VERSIONS:
+        raise TPVDatasetError(f"{version} is not supported (this select2plan reads versions "
+                              f"{', '.join(map(str, READABLE_VERSIONS))})", field="version",
+                              where=where)
     raw = _read_records(root, meta, where)
     if "count" in meta and meta["count"] != len(raw):
         raise TPVDatasetError(f"says {meta['count']!r} but there are {len(raw)} records",

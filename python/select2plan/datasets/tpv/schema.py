@@ -22,7 +22,12 @@ from select2plan.errors import InputError
 from select2plan.keypoints import KeypointParams, Keypoints
 
 FORMAT_NAME = "select2plan-tpv"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+#: Versions the reader accepts. 2 (issue "Reaching the goal"): the synthetic ground truth is the
+#: chain of least length + geodesic cost-to-go (1: toward the keypoint nearest the goal in a
+#: straight line), and ``meta.redraws`` lists re-drawn frames and scenes; the record layout is
+#: the same, so version 1 datasets still load.
+READABLE_VERSIONS = (1, 2)
 SOURCES = ("robot", "human", "online")
 _RECORD_FIELDS = {"id", "frame", "floor_mask", "obstacle_mask", "image_size", "robot", "goal",
                   "keypoint_params", "keypoints", "ground_truth", "dangerous", "room", "camera",
@@ -340,6 +345,7 @@ class SupportsDatasetFrame(Protocol):
     def as_dataset_frame(self) -> DatasetFrame: ...
 
 
-__all__ = ["FORMAT_NAME", "FORMAT_VERSION", "SOURCES", "DatasetFrame", "KeypointParams",
+__all__ = ["FORMAT_NAME", "FORMAT_VERSION", "READABLE_VERSIONS", "SOURCES", "DatasetFrame",
+           "KeypointParams",
            "SupportsDatasetFrame", "TPVDatasetError", "TPVGoal", "TPVRecord", "TPVRobot",
            "check_record", "parse_record"]

@@ -38,6 +38,8 @@ _LAZY = {
     "TPVScene": "scene",
     "FloorGeometry": "groundtruth",
     "GroundTruth": "groundtruth",
+    "NEIGHBOUR_RINGS": "groundtruth",
+    "NoValidPairError": "generate",
     "plan_keypoint_path": "groundtruth",
     "generate_frames": "generate",
     "generate_scene": "generate",

@@ -59,12 +59,13 @@ def frame_input(frame: TPVFrame) -> TPVInput:
     return TPVInput(image=frame.image, robot_xy=(frame.robot.x, frame.robot.y),
                     goal=(frame.goal.x, frame.goal.y, frame.goal.radius),
                     floor_mask=frame.floor_mask, room=frame.room, episode=frame.episode,
-                    uid=frame.frame_id)
+                    uid=frame.frame_id, floor_homography=frame.image_to_floor)
 
 
 @dataclass
 class PlanStep:
-    """One planning cycle: where it started, the labels chosen and their floor waypoints."""
+    """One planning cycle: where it started, the labels chosen and their floor waypoints (plus
+    the goal itself when the plan ends within one ring spacing of it, with a clear segment)."""
 
     step: int
     pose: tuple[float, float, float]
@@ -72,10 +73,11 @@ class PlanStep:
     waypoints_floor: npt.NDArray[np.float64]
     waypoints_image: npt.NDArray[np.float64]
     frame: TPVFrame | None = None
+    goal_appended: bool = False  # the goal was added after the labels (the finish)
 
     def to_json(self) -> dict[str, Any]:
         return {"step": self.step, "pose": [round(v, 5) for v in self.pose],
-                "labels": list(self.labels),
+                "labels": list(self.labels), "goal_appended": self.goal_appended,
                 "waypoints_floor": np.round(self.waypoints_floor, 4).tolist(),
                 "waypoints_image": np.round(self.waypoints_image, 2).tolist()}
 
@@ -138,7 +140,10 @@ def run_closed_loop(
     its keypoints (laid with ``params``); by default the world's ground truth
     (:class:`~select2plan.planners.oracles.OracleTPVPlanner`). Stops at the goal (within
     ``goal_tolerance``, default the goal circle's radius plus the robot's), on a collision,
-    when the planner returns no labels, or after ``max_time`` / ``max_plans``. ``tracker``
+    when the planner returns no labels (and the robot is not near the goal), or after
+    ``max_time`` / ``max_plans``. Every planner finishes on the goal: a plan whose last point is
+    within one ring spacing of the goal, with a clear straight segment to it (robot radius +
+    margin), gets the goal appended as its last waypoint. ``tracker``
     overrides PathTracker gains (floor metres and seconds).
     """
     if replan_after < 1:
@@ -195,17 +200,21 @@ def run_closed_loop(
         assert frame.keypoints is not None
         labels = tuple(int(v) for v in planner.plan(frame_input(frame),
                                                     keypoints=frame.keypoints).labels)
-        if not labels:
-            run.stop_reason = "the planner returned no labels"
-            break
         frame.keypoints.validate_labels(labels)
         wp_img = frame.keypoints.path(labels, include_robot=False).astype(np.float64)
         wp_floor = scene.to_floor(wp_img)
+        finish = _finish_on_goal(scene, frame, labels, wp_img, wp_floor, goal)
+        if finish:
+            wp_floor = np.vstack([wp_floor, np.asarray(goal)[None]])
+            wp_img = np.vstack([wp_img, scene.to_image(np.asarray(goal)[None])])
+        if not len(wp_floor):
+            run.stop_reason = "the planner returned no labels"
+            break
         run.plans.append(PlanStep(step=step, pose=(x, y, th), labels=labels,
                                   waypoints_floor=wp_floor, waypoints_image=wp_img,
-                                  frame=frame if keep_frames else None))
+                                  frame=frame if keep_frames else None, goal_appended=finish))
         tr = PathTracker(wp_floor, **(tracker or {}))
-        need = min(replan_after, len(labels))
+        need = min(replan_after, len(wp_floor))
         while step < max_steps:
             v, w = tr.step(body.x, body.y, body.theta, dt)
             if tr.done or tr.waypoints_reached >= need or at_goal():
@@ -222,6 +231,29 @@ def run_closed_loop(
     run.poses = np.asarray(poses, dtype=np.float64)
     run.goal_distance = math.hypot(body.x - goal[0], body.y - goal[1])
     return run
+
+
+def _finish_on_goal(scene: TPVScene, frame: TPVFrame, labels: Sequence[int],
+                    wp_img: npt.NDArray[np.float64], wp_floor: npt.NDArray[np.float64],
+                    goal: tuple[float, float]) -> bool:
+    """Whether to append the goal to a plan: its last point (the robot for an empty plan) is
+    within one ring spacing of the goal (pixels, or floor units for rings on the floor) and the
+    straight floor segment to the goal keeps robot radius + margin from walls and furniture."""
+    assert frame.keypoints is not None and frame.goal is not None
+    p = frame.keypoint_params or KeypointParams.default(scene.width, scene.height)
+    robot = np.array([frame.robot.floor.x, frame.robot.floor.y])
+    last_floor = wp_floor[-1] if len(labels) else robot
+    if p.on_floor:
+        near = math.hypot(last_floor[0] - goal[0], last_floor[1] - goal[1])
+    else:
+        last_img = wp_img[-1] if len(labels) else np.array([frame.robot.x, frame.robot.y])
+        near = math.hypot(last_img[0] - frame.goal.x, last_img[1] - frame.goal.y)
+    if near > p.ring_spacing:
+        return False
+    need = scene.clearance_radius
+    if not len(labels):  # a robot inside the inflation may still leave it straight to the goal
+        need = min(need, float(scene.clearance(robot)[0]) - 1e-9)
+    return bool(scene.segment_clearance(last_floor, np.asarray(goal))[0] >= need)
 
 
 def draw_closed_loop(scene: TPVScene, run: ClosedLoopRun) -> npt.NDArray[np.uint8]:

@@ -13,6 +13,7 @@ import dataclasses
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -27,10 +28,11 @@ from select2plan.envs.tpv.geometry import (
     rect,
     segment_distances,
 )
-from select2plan.envs.tpv.groundtruth import plan_keypoint_path
+from select2plan.envs.tpv.groundtruth import NEIGHBOUR_RINGS, plan_keypoint_path
 from select2plan.envs.tpv.raster import Materials
 from select2plan.envs.tpv.scene import Cuboid, Obstacle, TPVScene
 from select2plan.envs.tpv.state import FloorPose
+from select2plan.errors import Select2PlanError
 from select2plan.keypoints import KeypointParams
 
 _BOX_COLORS = [(70, 125, 170), (60, 110, 150), (85, 140, 185), (150, 150, 150), (40, 40, 45),
@@ -162,12 +164,17 @@ def _camera_spots(poly: FloatArray) -> list[tuple[FloatArray, str]]:
 
 
 def generate_scene(seed: int, room: int, camera: int, *, width: int = 640,
-                   height: int = 480) -> TPVScene:
+                   height: int = 480, variant: int = 0) -> TPVScene:
     """Room ``room`` of ``seed`` seen by its camera ``camera`` (all seeded, independent of the
-    number of rooms or cameras asked for)."""
+    number of rooms or cameras asked for). ``variant`` > 0 re-draws room and camera from a
+    derived seed (what :func:`generate_frames` does where a scene has no valid robot/goal
+    pair); its ids then end in ``r<variant>``."""
     if width < 32 or height < 32:
         raise ValueError(f"width, height: must be at least 32 pixels, got {width}x{height}")
-    rr = np.random.default_rng([int(seed) & 0xFFFFFFFF, 1, int(room)])
+    if variant < 0:
+        raise ValueError(f"variant: must be >= 0, got {variant}")
+    extra = [int(variant)] if variant else []
+    rr = np.random.default_rng([int(seed) & 0xFFFFFFFF, 1, int(room), *extra])
     poly = _room_polygon(rr)
     obstacles = _place_obstacles(poly, rr)
     floor, fcol = _FLOORS[int(rr.integers(len(_FLOORS)))]
@@ -186,7 +193,7 @@ def generate_scene(seed: int, room: int, camera: int, *, width: int = 640,
                      board_at=float(rr.uniform(0.3, 1.0)), texture_salt=int(rr.integers(1 << 16)))
     spots = _camera_spots(poly)
     order = rr.permutation(len(spots))
-    rc = np.random.default_rng([int(seed) & 0xFFFFFFFF, 2, int(room), int(camera)])
+    rc = np.random.default_rng([int(seed) & 0xFFFFFFFF, 2, int(room), int(camera), *extra])
     pos2, _kind = spots[int(order[camera % len(order)])]
     if camera >= len(order):  # more cameras than spots: move along the same spot
         pos2 = pos2 + rc.uniform(-0.4, 0.4, 2)
@@ -202,10 +209,11 @@ def generate_scene(seed: int, room: int, camera: int, *, width: int = 640,
     cam = PinholeCamera.look_at([pos2[0], pos2[1], cam_h], [target[0], target[1], 0.0],
                                 hfov_deg=float(rc.uniform(80.0, 95.0)), width=width,
                                 height=height)
-    return TPVScene(poly, obstacles, cam, room=f"synth{seed}-room{room:02d}",
-                    camera_id=f"synth{seed}-room{room:02d}-cam{camera:02d}",
+    room_id = f"synth{seed}-room{room:02d}" + (f"r{variant}" if variant else "")
+    return TPVScene(poly, obstacles, cam, room=room_id, camera_id=f"{room_id}-cam{camera:02d}",
                     wall_height=max(3.8, cam_h + 0.4), materials=mats,
-                    seed=(int(seed) * 1_000_003 + room * 1009 + camera) & 0xFFFFFFFF)
+                    seed=(int(seed) * 1_000_003 + room * 1009 + camera + 7919 * variant)
+                    & 0xFFFFFFFF)
 
 
 def generate_scenes(seed: int, rooms: int = 1, cameras: int = 1, *, width: int = 640,
@@ -215,6 +223,17 @@ def generate_scenes(seed: int, rooms: int = 1, cameras: int = 1, *, width: int =
         raise ValueError(f"rooms, cameras: must be at least 1, got {rooms}, {cameras}")
     return [generate_scene(seed, r, c, width=width, height=height)
             for r in range(rooms) for c in range(cameras)]
+
+
+class NoValidPairError(Select2PlanError, RuntimeError):
+    """:func:`sample_frame` found no valid robot/goal pair in a scene (also a RuntimeError, as
+    before); :func:`generate_frames` re-draws instead of raising it."""
+
+
+#: How often :func:`generate_frames` re-draws one frame (derived seed) before the scene.
+FRAME_REDRAWS = 3
+#: How often it re-draws a scene (room and camera, derived seed) that yields no first frame.
+SCENE_REDRAWS = 6
 
 
 @dataclass
@@ -273,7 +292,8 @@ def sample_frame(scene: TPVScene, rng: np.random.Generator, *, blocked: bool,
         pose = FloorPose(float(robot[0]), float(robot[1]), theta)
         state = scene.robot_state(pose)
         kps = p.compute(scene.floor_mask(), (state.x, state.y), homography=scene.image_to_floor)
-        gt = plan_keypoint_path(scene, kps, robot, goal, neighbour_radius=1.5 * p.ring_spacing,
+        gt = plan_keypoint_path(scene, kps, robot, goal,
+                                neighbour_radius=NEIGHBOUR_RINGS * p.ring_spacing,
                                 on_floor=p.on_floor)
         if gt.final_label is None or gt.goal_distance > cfg.goal_tolerance or len(gt.labels) < 2:
             continue
@@ -281,19 +301,24 @@ def sample_frame(scene: TPVScene, rng: np.random.Generator, *, blocked: bool,
                              noise_seed=noise_seed)
         return dataclasses.replace(frame, keypoints=kps, keypoint_params=p, ground_truth=gt,
                                    frame_id=frame_id)
-    raise RuntimeError(f"scene {scene.camera_id}: no valid robot/goal pair found "
-                       f"in {cfg.attempts} attempts")
+    raise NoValidPairError(f"scene {scene.camera_id}: no valid robot/goal pair found "
+                           f"in {cfg.attempts} attempts")
 
 
 def generate_frames(n: int, seed: int, *, rooms: int = 1, cameras: int = 1, width: int = 640,
                     height: int = 480, blocked_fraction: float = 0.5,
-                    params: KeypointParams | None = None) -> Iterator[TPVFrame]:
+                    params: KeypointParams | None = None,
+                    redraws: list[dict[str, Any]] | None = None) -> Iterator[TPVFrame]:
     """``n`` frames per (room, camera), room-major then camera then frame, with ground truth.
 
     A fraction ``blocked_fraction`` of frames (chosen per frame by the seeded draw) has an
     inflated obstacle across the straight line from robot to goal. Each frame depends only on
     (seed, room, camera, frame index), so asking for more frames or rooms extends, never
-    changes, what was generated before.
+    changes, what was generated before. Never dies on a seed: a frame whose draw finds no
+    valid robot/goal pair is drawn again from a derived seed (up to :data:`FRAME_REDRAWS`
+    times), and a room/camera that yields no first frame is replaced by
+    ``generate_scene(..., variant=v)`` (v = 1.. :data:`SCENE_REDRAWS`); each replacement is
+    appended to ``redraws`` (what ``select2plan synth tpv`` records in ``dataset.json``).
     """
     if n < 1:
         raise ValueError(f"n: must be at least 1, got {n}")
@@ -301,19 +326,64 @@ def generate_frames(n: int, seed: int, *, rooms: int = 1, cameras: int = 1, widt
         raise ValueError(f"blocked_fraction: must be in [0, 1], got {blocked_fraction}")
     if rooms < 1 or cameras < 1:
         raise ValueError(f"rooms, cameras: must be at least 1, got {rooms}, {cameras}")
+    log = redraws if redraws is not None else []
     for r in range(rooms):
         for c in range(cameras):
-            yield from _scene_frames(generate_scene(seed, r, c, width=width, height=height),
-                                     n, seed, r, c, blocked_fraction, params)
+            yield from _scene_frames(n, seed, r, c, blocked_fraction, params, width, height,
+                                     log)
 
 
-def _scene_frames(scene: TPVScene, n: int, seed: int, r: int, c: int, blocked_fraction: float,
-                  params: KeypointParams | None) -> Iterator[TPVFrame]:
-    for i in range(n):
-        rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 3, r, c, i])
-        blocked = bool(rng.random() < blocked_fraction)
-        yield sample_frame(scene, rng, blocked=blocked, params=params, noise_seed=i,
-                           frame_id=f"{scene.camera_id}-{i:05d}")
+def _draw_frame(scene: TPVScene, seed: int, r: int, c: int, i: int, blocked_fraction: float,
+                params: KeypointParams | None, log: list[dict[str, Any]], *,
+                flip: bool) -> TPVFrame | None:
+    """Frame ``i`` of a scene, re-drawn from derived seeds (then, with ``flip``, with the
+    blocked/unblocked draw flipped) when its draw fails; None when every draw fails."""
+    rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 3, r, c, i])
+    blocked = bool(rng.random() < blocked_fraction)
+    frame_id = f"{scene.camera_id}-{i:05d}"
+    reason = ""
+    tries = 2 * FRAME_REDRAWS + 2 if flip else FRAME_REDRAWS + 1
+    for k in range(tries):
+        if k:
+            rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 3, r, c, i, k])
+        want = blocked if k <= FRAME_REDRAWS else not blocked
+        try:
+            frame = sample_frame(scene, rng, blocked=want, params=params, noise_seed=i,
+                                 frame_id=frame_id)
+        except NoValidPairError as e:
+            reason = str(e)
+            continue
+        if k:
+            log.append({"frame": frame_id, "redraw": k, "blocked": want, "reason": reason})
+        return frame
+    return None
 
 
-__all__ = ["generate_frames", "generate_scene", "generate_scenes", "sample_frame"]
+def _scene_frames(n: int, seed: int, r: int, c: int, blocked_fraction: float,
+                  params: KeypointParams | None, width: int, height: int,
+                  log: list[dict[str, Any]]) -> Iterator[TPVFrame]:
+    scene = generate_scene(seed, r, c, width=width, height=height)
+    first = _draw_frame(scene, seed, r, c, 0, blocked_fraction, params, log, flip=False)
+    variant = 0
+    while first is None:
+        if variant >= SCENE_REDRAWS:
+            raise NoValidPairError(f"scene {scene.camera_id}: no valid robot/goal pair after "
+                                   f"{SCENE_REDRAWS} re-draws of the room and camera")
+        old = scene.camera_id
+        variant += 1
+        scene = generate_scene(seed, r, c, width=width, height=height, variant=variant)
+        log.append({"scene": old, "replaced_by": scene.camera_id, "variant": variant,
+                    "reason": "no valid robot/goal pair", "description": scene.describe()})
+        first = _draw_frame(scene, seed, r, c, 0, blocked_fraction, params, log, flip=False)
+    yield first
+    for i in range(1, n):
+        # the scene has valid pairs (frame 0 is one), so a later frame keeps drawing
+        frame = _draw_frame(scene, seed, r, c, i, blocked_fraction, params, log, flip=True)
+        if frame is None:
+            raise NoValidPairError(f"scene {scene.camera_id}: frame {i} found no valid "
+                                   f"robot/goal pair in {2 * FRAME_REDRAWS + 2} draws")
+        yield frame
+
+
+__all__ = ["FRAME_REDRAWS", "SCENE_REDRAWS", "NoValidPairError", "generate_frames",
+           "generate_scene", "generate_scenes", "sample_frame"]

@@ -1,9 +1,10 @@
 """Ground truth of a synthetic frame, as the paper's annotators would give it.
 
-The label sequence a careful human would pick (the shortest collision-free chain of
-neighbouring keypoints from the robot to the reachable keypoint nearest the goal, by floor
-length) and the dangerous labels (keypoints closer than robot radius + margin to an obstacle
-footprint or a wall). It needs only the floor geometry (:class:`FloorGeometry`), which
+The label sequence a careful human would pick (the collision-free chain of neighbouring
+keypoints from the robot that minimises floor length + geodesic cost-to-go to the goal from its
+end, so it goes around furniture rather than stopping in front of it) and the dangerous labels
+(keypoints closer than robot radius + margin to an obstacle footprint or a wall). It needs
+only the floor geometry (:class:`FloorGeometry`), which
 :class:`~select2plan.envs.tpv.scene.TPVScene` provides.
 """
 
@@ -17,11 +18,16 @@ import numpy as np
 import numpy.typing as npt
 
 from select2plan.envs.tpv.geometry import FloatArray
-from select2plan.keypoints import Keypoints, shortest_paths
+from select2plan.keypoints import Keypoints, best_chain, sample_field
+
+#: Keypoints closer than this many ring spacings are neighbours in the ground-truth graph (the
+#: oracle's and the generator's): wide enough to thread a gap between two dangerous keypoints.
+NEIGHBOUR_RINGS = 2.5
 
 
 class FloorGeometry(Protocol):
-    """What ground truth needs of a scene: its clearances (metres) and the image -> floor map."""
+    """What ground truth needs of a scene: its clearances (metres), the image -> floor map and
+    the geodesic cost-to-go to a floor goal (per pixel, metres; None where it has none)."""
 
     @property
     def clearance_radius(self) -> float: ...
@@ -32,15 +38,19 @@ class FloorGeometry(Protocol):
 
     def to_floor(self, image_xy: npt.ArrayLike) -> FloatArray: ...
 
+    def cost_to_go(self, goal_floor: Sequence[float],
+                   clearance: float) -> npt.NDArray[np.float32] | None: ...
+
 
 @dataclass(frozen=True)
 class GroundTruth:
     """Ground-truth annotation of one frame (labels of its keypoints).
 
     ``labels``: the full chain from the robot (label 0, not included) to ``final_label``, the
-    reachable keypoint nearest the goal; planners that predict a few points ahead (the paper's
-    3-4) compare with a prefix. ``dangerous``: keypoints whose floor point is closer than
-    ``clearance`` metres (robot radius + margin) to an obstacle footprint or a wall.
+    end of the chain that minimises floor length + geodesic cost-to-go to the goal; planners
+    that predict a few points ahead (the paper's 3-4) compare with a prefix.
+    ``dangerous``: keypoints whose floor point is closer than ``clearance`` metres (robot
+    radius + margin) to an obstacle footprint or a wall.
     ``reachable``: keypoints connected to the robot in the collision-free keypoint graph.
     """
 
@@ -69,9 +79,11 @@ def plan_keypoint_path(scene: FloorGeometry, keypoints: Keypoints, robot_floor: 
     Graph: the robot (label 0) and every keypoint that is not dangerous; an edge joins two
     nodes closer than ``neighbour_radius`` (pixels, or floor metres when ``on_floor``) whose
     floor segment keeps ``clearance`` (default robot radius + margin) from walls and obstacle
-    footprints; weights are floor lengths. Dijkstra from the robot; the final label is the
-    reachable keypoint nearest the goal (ties to the lower label); the sequence is its shortest
-    chain. Chains of neighbours, not straight shots, because annotators pick points ring by ring.
+    footprints; weights are floor lengths. The chain is the one shared search
+    (:func:`~select2plan.keypoints.best_chain`): least floor length + geodesic cost-to-go to the
+    goal (``scene.cost_to_go`` with the same clearance) from its end; where the goal cannot be
+    reached at all, straight-line distance stands in for the cost-to-go. Chains of neighbours,
+    not straight shots, because annotators pick points ring by ring.
     """
     clear = scene.clearance_radius if clearance is None else float(clearance)
     labels = keypoints.labels.astype(np.int64)
@@ -86,11 +98,9 @@ def plan_keypoint_path(scene: FloorGeometry, keypoints: Keypoints, robot_floor: 
     dangerous = tuple(int(v) for v in labels[danger])
     safe = np.flatnonzero(~danger)
     nodes_floor = np.vstack([robot[None], kf[safe]])
-    if on_floor:
-        nodes_layout = nodes_floor
-    else:
-        c = np.asarray(keypoints.center, dtype=np.float64)
-        nodes_layout = np.vstack([c[None], keypoints.xy.astype(np.float64)[safe]])
+    c = np.asarray(keypoints.center, dtype=np.float64)
+    nodes_image = np.vstack([c[None], keypoints.xy.astype(np.float64)[safe]])
+    nodes_layout = nodes_floor if on_floor else nodes_image
     n = len(nodes_floor)
     diff = nodes_layout[:, None, :] - nodes_layout[None, :, :]
     near = np.hypot(diff[..., 0], diff[..., 1]) <= neighbour_radius
@@ -107,25 +117,23 @@ def plan_keypoint_path(scene: FloorGeometry, keypoints: Keypoints, robot_floor: 
             if good:
                 adj[i].append((j, w))
                 adj[j].append((i, w))
-    dist, prev = shortest_paths(adj)
-    reach = np.flatnonzero(np.isfinite(dist[1:])) + 1
+    field = scene.cost_to_go((float(goal[0]), float(goal[1])), clear)
+    cost = sample_field(field, nodes_image) if field is not None else np.full(n, np.inf)
+    euclid = np.linalg.norm(nodes_floor - goal, axis=1)
+    choice = best_chain(adj, cost)
+    reach = np.flatnonzero(np.isfinite(choice.dist[1:])) + 1
+    if not np.isfinite(cost[reach]).any():
+        choice = best_chain(adj, euclid)  # the goal is cut off: get as near as the floor allows
     reachable = tuple(sorted(int(labels[safe[r - 1]]) for r in reach))
-    if len(reach) == 0:
-        return GroundTruth(labels=(), dangerous=dangerous, final_label=None, reachable=(),
-                           path_length=0.0, goal_distance=float(np.linalg.norm(goal - robot)),
-                           clearance=clear, blocked=blocked)
-    gd = np.linalg.norm(nodes_floor[reach] - goal, axis=1)
-    order = np.lexsort((labels[safe[reach - 1]], np.round(gd, 9)))
-    best = int(reach[order[0]])
-    chain = []
-    v = best
-    while v > 0:
-        chain.append(int(labels[safe[v - 1]]))
-        v = int(prev[v])
-    chain.reverse()
+    if choice.end is None:
+        return GroundTruth(labels=(), dangerous=dangerous, final_label=None,
+                           reachable=reachable, path_length=0.0,
+                           goal_distance=float(euclid[0]), clearance=clear, blocked=blocked)
+    chain = [int(labels[safe[v - 1]]) for v in choice.nodes]
     return GroundTruth(labels=tuple(chain), dangerous=dangerous, final_label=chain[-1],
-                       reachable=reachable, path_length=float(dist[best]),
-                       goal_distance=float(gd[order[0]]), clearance=clear, blocked=blocked)
+                       reachable=reachable, path_length=choice.length,
+                       goal_distance=float(euclid[choice.end]), clearance=clear,
+                       blocked=blocked)
 
 
-__all__ = ["FloorGeometry", "GroundTruth", "plan_keypoint_path"]
+__all__ = ["NEIGHBOUR_RINGS", "FloorGeometry", "GroundTruth", "plan_keypoint_path"]

@@ -26,10 +26,10 @@ from select2plan.envs.tpv.geometry import (
     rect,
     segment_distances,
 )
-from select2plan.envs.tpv.groundtruth import plan_keypoint_path
+from select2plan.envs.tpv.groundtruth import NEIGHBOUR_RINGS, plan_keypoint_path
 from select2plan.envs.tpv.raster import FLOOR_ID, WALL_ID, Face, Materials, StaticView
 from select2plan.envs.tpv.state import FloorPose, GoalState, RobotState
-from select2plan.keypoints import KeypointParams, Keypoints
+from select2plan.keypoints import KeypointParams, Keypoints, cost_to_go
 
 
 @dataclass(frozen=True)
@@ -141,6 +141,8 @@ class TPVScene:
         self.image_to_floor: FloatArray = camera.image_to_floor()
         self._static: StaticView | None = None
         self._rays: FloatArray | None = None
+        self._traversable: npt.NDArray[np.bool_] | None = None
+        self._cost_cache: dict[tuple[float, float, float], npt.NDArray[np.float32] | None] = {}
         fps = [o.footprint for o in self.obstacles]
         self._block_a = np.concatenate([edges(p)[0] for p in [poly, *fps]])
         self._block_b = np.concatenate([edges(p)[1] for p in [poly, *fps]])
@@ -195,6 +197,46 @@ class TPVScene:
     def to_floor(self, image_xy: npt.ArrayLike) -> FloatArray:
         """Pixels [n, 2] -> floor points [n, 2] (metres)."""
         return apply_homography(self.image_to_floor, image_xy)
+
+    def traversable_mask(self) -> npt.NDArray[np.bool_]:
+        """Pixels whose floor point the robot may stand on: inside the room, outside every
+        footprint, in front of the camera (bool [H, W]; the true floor, occlusion ignored)."""
+        if self._traversable is None:
+            h, w = self.height, self.width
+            ys, xs = np.mgrid[0:h, 0:w]
+            pix = np.column_stack([xs.ravel(), ys.ravel(), np.ones(h * w)]).astype(np.float64)
+            hom = pix @ self.image_to_floor.T
+            # the floor below the camera projects with one sign of w; the horizon's far side
+            # (sky, behind the camera) with the other
+            ref = self.image_to_floor @ np.array([w / 2, h - 1.0, 1.0])
+            sign = np.sign(ref[2]) if ref[2] != 0 else 1.0
+            front = hom[:, 2] * sign > 1e-12
+            pts = np.zeros((h * w, 2))
+            pts[front] = hom[front, :2] / hom[front, 2:3]
+            ok = front.copy()
+            ok[front] = points_in_polygon(pts[front], self.floor_polygon)
+            for o in self.obstacles:
+                ok[ok] &= ~points_in_polygon(pts[ok], o.footprint)
+            self._traversable = ok.reshape(h, w)
+            self._traversable.setflags(write=False)
+        return self._traversable
+
+    def cost_to_go(self, goal_floor: Sequence[float],
+                   clearance: float) -> npt.NDArray[np.float32] | None:
+        """Geodesic floor metres from every pixel to ``goal_floor`` over the true traversable
+        floor (:meth:`traversable_mask`) keeping ``clearance`` metres from walls and footprints
+        (:func:`select2plan.keypoints.cost_to_go`, exact homography); None when the goal is
+        off the picture. Cached per goal and clearance (the scene is static)."""
+        key = (round(float(goal_floor[0]), 9), round(float(goal_floor[1]), 9),
+               round(float(clearance), 9))
+        if key not in self._cost_cache:
+            if len(self._cost_cache) > 8:
+                self._cost_cache.clear()
+            g = self.to_image([[key[0], key[1]]])[0]
+            self._cost_cache[key] = cost_to_go(self.traversable_mask(), (g[0], g[1]),
+                                               clearance=key[2],
+                                               floor_homography=self.image_to_floor)
+        return self._cost_cache[key]
 
     # ---- static rendering ------------------------------------------------------------------
 
@@ -312,7 +354,8 @@ class TPVScene:
                                   homography=frame.image_to_floor)
         gt = plan_keypoint_path(self, keypoints, (frame.robot.floor.x, frame.robot.floor.y),
                                 (frame.goal.floor_x, frame.goal.floor_y),
-                                neighbour_radius=1.5 * p.ring_spacing, on_floor=p.on_floor)
+                                neighbour_radius=NEIGHBOUR_RINGS * p.ring_spacing,
+                                on_floor=p.on_floor)
         return dataclasses.replace(frame, keypoints=keypoints, keypoint_params=p,
                                    ground_truth=gt)
 

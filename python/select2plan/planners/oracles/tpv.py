@@ -3,26 +3,27 @@ Select2Plan, used to drive the closed loop and as the upper reference of the eva
 
 from __future__ import annotations
 
-import math
 import time
 
 import numpy as np
 
-from select2plan.envs.tpv.groundtruth import plan_keypoint_path
+from select2plan.envs.tpv.groundtruth import NEIGHBOUR_RINGS, plan_keypoint_path
 from select2plan.envs.tpv.scene import TPVScene
 from select2plan.keypoints import KeypointParams, Keypoints
 from select2plan.planners.base import Plan, TPVInput
 
 
 class OracleTPVPlanner:
-    """The first ``horizon`` labels of the shortest safe keypoint chain to the goal in
-    ``scene`` (:func:`~select2plan.envs.tpv.groundtruth.plan_keypoint_path`, what the paper's
-    annotators would pick), or no labels once no keypoint is nearer the goal than the robot.
+    """The first ``horizon`` labels of the safe keypoint chain that minimises floor length +
+    geodesic cost-to-go to the goal in ``scene``
+    (:func:`~select2plan.envs.tpv.groundtruth.plan_keypoint_path`, what the paper's annotators
+    would pick), or no labels once no keypoint is nearer the goal (by cost-to-go) than the
+    robot.
 
     It knows the scene's true geometry (privileged): robot and goal pixels are mapped to the
     floor through the scene's homography. ``params`` lays the keypoints when the caller gives
     none (default: the synthetic world's layout for the scene's frame size) and sets the
-    neighbour radius (1.5 ring spacings).
+    neighbour radius (``NEIGHBOUR_RINGS`` ring spacings).
     """
 
     name = "oracle"
@@ -43,19 +44,22 @@ class OracleTPVPlanner:
             inp.floor_mask, inp.robot_xy, homography=sc.image_to_floor)
         robot = sc.to_floor(np.asarray([inp.robot_xy], dtype=np.float64))[0]
         goal = sc.to_floor(np.asarray([inp.goal[:2]], dtype=np.float64))[0]
-        gt = plan_keypoint_path(sc, kp, robot, goal, neighbour_radius=1.5 * p.ring_spacing,
+        gt = plan_keypoint_path(sc, kp, robot, goal,
+                                neighbour_radius=NEIGHBOUR_RINGS * p.ring_spacing,
                                 on_floor=p.on_floor)
         labels: list[int] = []
         error = None
-        if not gt.labels:
+        if not gt.reachable:
             error = "oracle: no keypoint is reachable from the robot"
-        elif gt.goal_distance >= math.hypot(robot[0] - goal[0], robot[1] - goal[1]):
-            error = "oracle: no reachable keypoint is nearer the goal than the robot"
+        elif not gt.labels:
+            error = ("oracle: no reachable keypoint is nearer the goal (by cost-to-go) than "
+                     "the robot")
         else:
             labels = [int(v) for v in gt.labels[: self.horizon]]
         return Plan(labels=labels, pixel_path=kp.path(labels), dangerous=list(gt.dangerous),
                     explanation="Oracle (no VLM): the synthetic world's ground truth, the "
-                    "shortest safe keypoint chain toward the goal.", planner=self.name,
+                    "safe keypoint chain of least length + cost-to-go to the goal.",
+                    planner=self.name,
                     keypoints=kp, latency_s=time.perf_counter() - t0, error=error)
 
 
