@@ -94,6 +94,23 @@ struct Move {
     los: Vec<isize>,
 }
 
+/// The moves of `dirs` on a padded grid `wp` wide; the moves from index `short` on are `long`.
+fn build_moves(dirs: &[(i32, i32)], short: usize, wp: usize) -> Vec<Move> {
+    dirs.iter()
+        .enumerate()
+        .map(|(k, &(dx, dy))| Move {
+            dy,
+            long: k >= short,
+            off: dy as isize * wp as isize + dx as isize,
+            cost: ((dx * dx + dy * dy) as f64).sqrt() as f32,
+            los: segment_pixels(dx, dy)
+                .into_iter()
+                .map(|(i, j)| j as isize * wp as isize + i as isize)
+                .collect(),
+        })
+        .collect()
+}
+
 /// The image -> floor map with the side of the horizon the goal is on.
 struct FloorMap {
     h: [f64; 9],
@@ -278,20 +295,7 @@ pub fn geodesic_distance(mask: &Mask<'_>, params: &GeodesicParams) -> Result<Vec
     // In floor units every move is worth trying from an interior pixel (the refinement added
     // them for the open floor).
     let short = if map.is_some() { dirs.len() } else { short };
-    let moves: Vec<Move> = dirs
-        .iter()
-        .enumerate()
-        .map(|(k, &(dx, dy))| Move {
-            dy,
-            long: k >= short,
-            off: dy as isize * wp as isize + dx as isize,
-            cost: ((dx * dx + dy * dy) as f64).sqrt() as f32,
-            los: segment_pixels(dx, dy)
-                .into_iter()
-                .map(|(i, j)| j as isize * wp as isize + i as isize)
-                .collect(),
-        })
-        .collect();
+    let moves = build_moves(&dirs, short, wp);
     let interior = interior_flags(&passable, hp, wp, pad);
     let graph = Graph {
         h,
@@ -1392,20 +1396,7 @@ mod tests {
                 passable[(r + pad) * wp + c + pad] = m[r * w + c];
             }
         }
-        let moves = dirs
-            .iter()
-            .enumerate()
-            .map(|(k, &(dx, dy))| Move {
-                dy,
-                long: k >= short,
-                off: dy as isize * wp as isize + dx as isize,
-                cost: ((dx * dx + dy * dy) as f64).sqrt() as f32,
-                los: segment_pixels(dx, dy)
-                    .into_iter()
-                    .map(|(i, j)| j as isize * wp as isize + i as isize)
-                    .collect(),
-            })
-            .collect();
+        let moves = build_moves(&dirs, short, wp);
         let interior = interior_flags(&passable, hp, wp, pad);
         let coords = map
             .as_ref()
