@@ -213,3 +213,16 @@ def run_cli(capsys) -> Callable[..., CLIResult]:
         return CLIResult(code, out, err)
 
     return run
+
+
+def corridor_scene():  # -> select2plan.envs.tpv.TPVScene (imported lazily)
+    """A 6 m x 4 m room with a long box across it; the only way round is along the top (the
+    goal-behind-an-obstacle case of the ground-truth and closed-loop tests)."""
+    from select2plan.envs import tpv as ts
+
+    wall = ts.Cuboid((3.0, 1.3), (0.3, 2.6), 0.0, 1.0, 0.0, (100, 100, 100))
+    obs = ts.Obstacle("box", wall.footprint(), 1.0, (wall,))
+    cam = ts.PinholeCamera.look_at([3.0, -0.6, 4.0], [3.0, 2.2, 0.0], hfov_deg=85, width=640,
+                                   height=480)
+    room = np.array([[0, 0], [6, 0], [6, 4], [0, 4]], dtype=float)
+    return ts.TPVScene(room, [obs], cam, room="corridor", camera_id="corridor-cam")

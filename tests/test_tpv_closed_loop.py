@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from conftest import corridor_scene
 from select2plan.envs import (
     ClosedLoopRun,
     draw_closed_loop,
@@ -224,25 +225,13 @@ def test_cli_sim_tpv(tmp_path):
 # ---- reaching the goal (issue "Reaching the goal") ----------------------------------------------
 
 
-def _corridor_scene():
-    """A 6 m x 4 m room with a long box across it; the only way round is along the top."""
-    from select2plan.envs import tpv as ts
-
-    wall = ts.Cuboid((3.0, 1.3), (0.3, 2.6), 0.0, 1.0, 0.0, (100, 100, 100))
-    obs = ts.Obstacle("box", wall.footprint(), 1.0, (wall,))
-    cam = ts.PinholeCamera.look_at([3.0, -0.6, 4.0], [3.0, 2.2, 0.0], hfov_deg=85, width=640,
-                                   height=480)
-    room = np.array([[0, 0], [6, 0], [6, 4], [0, 4]], dtype=float)
-    return ts.TPVScene(room, [obs], cam, room="corridor", camera_id="corridor-cam")
-
-
 def test_a_goal_behind_an_obstacle_is_reached():
     """The goal is straight behind a long box: the oracle drives around it (the cost-to-go),
     finishes on the goal and never touches the box. (The fallback, which sees only the mask,
     is tested on the seeded pairs below: the box hides the floor behind it from the camera.)"""
     from select2plan.keypoints import KeypointParams
 
-    sc = _corridor_scene()
+    sc = corridor_scene()
     params = KeypointParams.default(sc.width, sc.height)
     run = run_closed_loop(sc, (1.0, 1.0, 0.0), (5.0, 1.0), OracleTPVPlanner(sc), params=params,
                           keep_frames=False)

@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
+from conftest import corridor_scene
 from select2plan.envs import tpv as ts
 from select2plan.keypoints import KeypointParams, Keypoints
 
@@ -243,18 +244,8 @@ def test_dangerous_labels_are_exactly_those_near_obstacles(frames, scenes):
     assert n_danger > 0
 
 
-def _corridor_scene():
-    """A 6 m x 4 m room with a long box across it; the only way round is along the top."""
-    wall = ts.Cuboid((3.0, 1.3), (0.3, 2.6), 0.0, 1.0, 0.0, (100, 100, 100))
-    obs = ts.Obstacle("box", wall.footprint(), 1.0, (wall,))
-    cam = ts.PinholeCamera.look_at([3.0, -0.6, 4.0], [3.0, 2.2, 0.0], hfov_deg=85, width=640,
-                                   height=480)
-    room = np.array([[0, 0], [6, 0], [6, 4], [0, 4]], dtype=float)
-    return ts.TPVScene(room, [obs], cam, room="corridor", camera_id="corridor-cam")
-
-
 def test_planner_goes_around_an_obstacle_on_hand_made_keypoints():
-    sc = _corridor_scene()
+    sc = corridor_scene()
     gx, gy = np.meshgrid(np.arange(0.2, 6.0, 0.4), np.arange(0.2, 4.0, 0.4))
     floor = np.column_stack([gx.ravel(), gy.ravel()])
     n = len(floor)
@@ -283,7 +274,7 @@ def test_planner_goes_around_an_obstacle_on_hand_made_keypoints():
 
 
 def test_ground_truth_with_real_keypoints_on_a_known_scene():
-    sc = _corridor_scene()
+    sc = corridor_scene()
     frame = sc.render((1.0, 1.0, 0.0), goal_floor=(5.0, 1.0))
     out = sc.ground_truth(frame, KeypointParams(ring_spacing=40.0, clearance=4.0))
     gt = out.ground_truth
@@ -296,7 +287,7 @@ def test_ground_truth_with_real_keypoints_on_a_known_scene():
 
 
 def test_robot_marker_is_aruco_id_0_and_points_forward():
-    sc = _corridor_scene()
+    sc = corridor_scene()
     det = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50),
                                   cv2.aruco.DetectorParameters())
     for theta in np.linspace(-math.pi, math.pi, 7, endpoint=False):
@@ -330,7 +321,7 @@ def test_bad_arguments_raise_value_error():
     with pytest.raises(ValueError, match="width"):
         ts.generate_scene(1, 0, 0, width=8, height=8)
     with pytest.raises(ValueError, match="floor_polygon"):
-        ts.TPVScene([[0, 0], [1, 1]], [], _corridor_scene().camera)
+        ts.TPVScene([[0, 0], [1, 1]], [], corridor_scene().camera)
 
 
 def test_old_module_paths_re_export_the_new_names():
@@ -367,7 +358,7 @@ def test_synthetic_frame_converts_to_a_dataset_record(frames):
 def test_ground_truth_goes_around_by_cost_to_go_not_straight_line():
     """Behind the long box the reachable keypoint nearest the goal in a straight line sits in
     front of the box; the cost-to-go chain goes over the top and ends next to the goal."""
-    sc = _corridor_scene()
+    sc = corridor_scene()
     field = sc.cost_to_go((5.0, 1.0), sc.clearance_radius)
     assert field is not None and field.shape == (sc.height, sc.width)
     robot_px = sc.to_image([(1.0, 1.0)])[0]
