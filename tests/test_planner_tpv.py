@@ -238,7 +238,7 @@ def test_demo_with_openai_compatible_against_a_stub(tmp_path, vlm_stub, run_demo
             imgs = [p for p in m["content"] if isinstance(p, dict) and p["type"] == "image_url"] \
                 if isinstance(m["content"], list) else []
             assert len(imgs) == (1 if m["role"] == "user" else 0)
-            assert all(p["image_url"]["url"].startswith("data:image/png;base64,") for p in imgs)
+            assert all(p["image_url"]["url"].startswith("data:image/jpeg;base64,") for p in imgs)
         assert body["response_format"]["type"] == "json_schema"
 
 
@@ -302,7 +302,8 @@ def test_demo_replays_from_the_cache_offline(tmp_path, vlm_stub, run_demo):
                              "http://127.0.0.1:9", "--cache", str(cache), "--cache-mode", "read")
     assert code == 0, err
     p1, p2 = s1["first_plan"], s2["first_plan"]
-    p1.pop("latency_s"), p2.pop("latency_s")
+    for p in (p1, p2):  # wall-clock figures differ between runs
+        p.pop("latency_s"), p.pop("timings")
     assert p1 == p2 and p1["labels"] == [1]
     a, b = s1["closed_loop"], s2["closed_loop"]
     assert a["plans"] == b["plans"] and a["stop_reason"] == b["stop_reason"] and n > 0

@@ -12,11 +12,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 from select2plan.envs.fpv.base import SCENE_TYPES
 from select2plan.errors import InputError
 from select2plan.memory.filters import SCENARIOS  # the paper's A/D/H/O, "zero-shot", "all"
+
+if TYPE_CHECKING:
+    from select2plan.vlm.images import ImageBudget
 
 #: The Gemini model used when ``--vlm gemini`` is given without ``--model`` (only for Gemini:
 #: an OpenAI-compatible server has no default model, its name is required).
@@ -57,7 +60,9 @@ class VLMConfig:
     or ``openai`` (any OpenAI-compatible server: ``model`` and ``base_url`` are required).
     ``cache``: a response-cache folder (``cache_mode`` ``read`` replays without calling the
     service). ``timeout_s``, ``max_retries`` (after a 429 / 5xx / timeout) and ``max_repairs``
-    (after an invalid answer) left as None take the client's own defaults.
+    (after an invalid answer) left as None take the client's own defaults. ``image_max_side``,
+    ``image_quality``, ``image_format`` override the client's image budget
+    (:mod:`select2plan.vlm.images`), ``max_request_mb`` its request-size limit (megabytes).
     """
 
     kind: VLMKind = "geometric"
@@ -68,6 +73,10 @@ class VLMConfig:
     timeout_s: float | None = None
     max_retries: int | None = None
     max_repairs: int | None = None
+    image_max_side: int | None = None
+    image_quality: int | None = None
+    image_format: str | None = None
+    max_request_mb: float | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in VLM_KINDS:
@@ -89,6 +98,29 @@ class VLMConfig:
             value = getattr(self, name)
             if value is not None and value < 0:
                 raise InputError(f"{name}: must be at least 0, got {value}")
+        if self.max_request_mb is not None and not (math.isfinite(self.max_request_mb)
+                                                    and self.max_request_mb >= 0.01):
+            raise InputError(f"max_request_mb: must be at least 0.01 MB, got "
+                             f"{self.max_request_mb}")
+        if self.uses_service:
+            self.image_budget()  # an InputError naming a bad override, before any work
+
+    def image_budget(self) -> ImageBudget:
+        """The image budget of the configured provider with this configuration's overrides."""
+        from select2plan.vlm.images import (
+            GEMINI_IMAGE_BUDGET,
+            OPENAI_IMAGE_BUDGET,
+            budget_from_options,
+        )
+
+        base = GEMINI_IMAGE_BUDGET if self.kind == "gemini" else OPENAI_IMAGE_BUDGET
+        return budget_from_options(base, max_side=self.image_max_side,
+                                   quality=self.image_quality, fmt=self.image_format)
+
+    @property
+    def max_request_bytes(self) -> int | None:
+        """The request-size limit override in bytes (None: the client's default)."""
+        return None if self.max_request_mb is None else int(self.max_request_mb * 1e6)
 
     @property
     def uses_service(self) -> bool:

@@ -46,6 +46,10 @@ class FailFastClient:
     def __init__(self, inner: VLMClient) -> None:
         self.inner = inner
         self.model = inner.model
+        # what the inner client's provider reads and accepts: planners size requests by it
+        self.provider = getattr(inner, "provider", None)
+        self.image_budget = getattr(inner, "image_budget", None)
+        self.max_request_bytes = getattr(inner, "max_request_bytes", None)
 
     def complete(self, conversation: Conversation, *,
                  validate: Validator | None = None) -> VLMReply:
@@ -79,6 +83,9 @@ def make_vlm_client(cfg: VLMConfig, *, cache: str | None = None) -> VLMClient:
         kw["max_retries"] = cfg.max_retries
     if cfg.max_repairs is not None:
         kw["max_repairs"] = cfg.max_repairs
+    kw["image_budget"] = cfg.image_budget()
+    if cfg.max_request_bytes is not None:
+        kw["max_request_bytes"] = cfg.max_request_bytes
     model = cfg.model_id
     assert model is not None and cfg.kind in ("gemini", "openai")
     kind: Literal["gemini", "openai"] = "gemini" if cfg.kind == "gemini" else "openai"

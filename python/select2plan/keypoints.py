@@ -27,6 +27,16 @@ DEFAULT_CLEARANCE = 6.0
 DEFAULT_WIDTH = 640
 
 
+def scale_pixels(xy: npt.ArrayLike, sx: float, sy: float) -> npt.NDArray[np.float64]:
+    """Pixel point(s) ``[..., 2]`` of a frame in that frame resized by (``sx``, ``sy``):
+    pixel centres map to pixel centres (``(x + 0.5) * sx - 0.5``)."""
+    p = np.asarray(xy, dtype=np.float64)
+    out = np.empty_like(p)
+    out[..., 0] = np.maximum((p[..., 0] + 0.5) * sx - 0.5, -0.5)
+    out[..., 1] = np.maximum((p[..., 1] + 0.5) * sy - 0.5, -0.5)
+    return out
+
+
 @dataclass(frozen=True, eq=False)
 class Keypoints:
     """Numbered candidate points of one frame; label 0 is the robot at ``center``.
@@ -82,6 +92,16 @@ class Keypoints:
         if include_robot:
             pts.insert(0, self.point(0))
         return np.asarray(pts, dtype=np.float32).reshape(-1, 2)
+
+    def scaled(self, sx: float, sy: float) -> Keypoints:
+        """The same keypoints in the frame resized by (``sx``, ``sy``) (pixel centres map to
+        pixel centres, so a point stays inside the resized image): what the annotator draws
+        on the image sent to the model. Labels, rings, angles and floor points are kept."""
+        c = scale_pixels(self.center, sx, sy)
+        return Keypoints(labels=self.labels,
+                         xy=scale_pixels(self.xy, sx, sy).astype(np.float32),
+                         ring=self.ring, angle=self.angle, center=(float(c[0]), float(c[1])),
+                         floor_xy=self.floor_xy)
 
     def validate_labels(self, labels: Sequence[int]) -> None:
         """ValueError naming the first label that is not a keypoint of this frame."""
@@ -370,4 +390,4 @@ class KeypointParams:
 
 __all__ = ["DEFAULT_CLEARANCE", "DEFAULT_RING_SPACING", "DEFAULT_WIDTH", "ChainChoice",
            "KeypointParams", "Keypoints", "best_chain", "concentric_keypoints", "cost_to_go",
-           "sample_field", "shortest_paths"]
+           "sample_field", "scale_pixels", "shortest_paths"]

@@ -36,6 +36,9 @@ KEYPOINT_BGR: tuple[int, int, int] = (0, 255, 255)
 #: The robot's "0" (BGR): yellow too (it sits on the robot, which sets it apart).
 ROBOT_BGR: tuple[int, int, int] = (0, 255, 255)
 _GAP = 1  # pixels kept free between any two label boxes
+#: The smallest font scale a label is shrunk to (``annotate_tpv(min_font_scale=...)``'s
+#: default): labels are never smaller than :func:`label_height` of it.
+MIN_FONT_SCALE = 0.3
 
 
 @dataclass(frozen=True)
@@ -70,6 +73,14 @@ def _ink_box(text: str, scale: float, outline: int) -> Box:
     ys, xs = np.nonzero(canvas)
     return (int(xs.min()) - pad, int(ys.min()) - pad - h,
             int(xs.max()) + 1 - pad, int(ys.max()) + 1 - pad - h)
+
+
+def label_height(scale: float = MIN_FONT_SCALE) -> int:
+    """The height in pixels of a label's box at font ``scale`` (outline included): the
+    least any digit label is drawn at that scale, so what the annotator promises at
+    :data:`MIN_FONT_SCALE`."""
+    st = LabelStyle.for_scale(scale)
+    return min(b[3] - b[1] for b in (_ink_box(d, st.scale, st.outline) for d in "0123456789"))
 
 
 def _place(text: str, x: float, y: float, style: LabelStyle, anchor: str,
@@ -200,7 +211,7 @@ def annotate_tpv(
     robot_color: Color = ROBOT_BGR,
     outline_color: Color = (0, 0, 0),
     goal_color: Color = RED_BGR,
-    min_font_scale: float = 0.3,
+    min_font_scale: float = MIN_FONT_SCALE,
 ) -> TPVAnnotation:
     """Draw the TPV annotation: "0" on the robot, every keypoint label, the goal; maybe crop.
 

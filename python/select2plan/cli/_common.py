@@ -128,6 +128,19 @@ def add_vlm_options(p: argparse.ArgumentParser, *, kinds: tuple[str, ...] = (
                    "client's)")
     p.add_argument("--max-repairs", type=nonnegative_int, default=_VLM.max_repairs,
                    help="repair turns after an invalid answer (default: the client's)")
+    p.add_argument("--image-max-side", type=positive_int, default=_VLM.image_max_side,
+                   help="longest side in pixels of the images sent to the VLM; frames are "
+                   "resized to it before they are annotated (default: the provider's budget, "
+                   "1024)")
+    p.add_argument("--image-quality", type=positive_int, default=_VLM.image_quality,
+                   help="JPEG / WebP quality 1-100 of the images sent (default: 85)")
+    p.add_argument("--image-format", choices=("jpeg", "webp", "png"),
+                   default=_VLM.image_format,
+                   help="encoding of the images sent (default: jpeg)")
+    p.add_argument("--max-request-mb", type=positive_float, default=_VLM.max_request_mb,
+                   help="the VLM service's request-size limit in MB; larger requests are "
+                   "fitted (lower quality, smaller images, fewer examples) or refused before "
+                   "they are sent (default: 20, Gemini's inline limit)")
 
 
 def add_cache_options(p: argparse.ArgumentParser, *, what: str = "replays a run offline"
@@ -225,7 +238,11 @@ def vlm_config(args: argparse.Namespace) -> VLMConfig:
                          cache_mode=getattr(args, "cache_mode", _VLM.cache_mode),
                          timeout_s=getattr(args, "timeout_s", None),
                          max_retries=getattr(args, "max_retries", None),
-                         max_repairs=getattr(args, "max_repairs", None))
+                         max_repairs=getattr(args, "max_repairs", None),
+                         image_max_side=getattr(args, "image_max_side", None),
+                         image_quality=getattr(args, "image_quality", None),
+                         image_format=getattr(args, "image_format", None),
+                         max_request_mb=getattr(args, "max_request_mb", None))
     except InputError as e:
         raise UsageError(_flagged(str(e))) from None
 
@@ -242,7 +259,8 @@ def retrieval_config(args: argparse.Namespace) -> RetrievalConfig:
 
 _FLAGS = {"model": "--model", "base_url": "--base-url", "timeout_s": "--timeout",
           "max_retries": "--max-retries", "max_repairs": "--max-repairs",
-          "cache_mode": "--cache-mode", "kind": "--vlm"}
+          "cache_mode": "--cache-mode", "kind": "--vlm", "max_request_mb": "--max-request-mb",
+          "image budget": "--image-max-side / --image-quality / --image-format"}
 
 
 def _flagged(message: str) -> str:

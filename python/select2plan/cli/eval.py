@@ -144,7 +144,8 @@ def _dry_run_tpv(args: argparse.Namespace, vlm: Any, retrieval: Any, retriever: 
     doc = dry_run_tpv(ds_dir, lambda client: TPVPlanner(
         client, retriever, horizon=settings.horizon, scenario=retrieval.scenario,
         leave_episode_out=retrieval.leave_episode_out), provider=vlm.kind, model=vlm.model_id,
-        runs=settings.runs, limit=settings.limit, prices=load_prices(args.prices))
+        runs=settings.runs, limit=settings.limit, prices=load_prices(args.prices),
+        image_budget=vlm.image_budget(), max_request_bytes=vlm.max_request_bytes)
     _say_dry_run(doc)
     emit(doc)
     return 0
@@ -198,7 +199,8 @@ def eval_fpv(args: argparse.Namespace) -> int:
                 vlm, env, commands, retriever, max_steps=settings.max_steps, client=client),
                 episodes, commands, provider="gemini" if vlm.kind == "gemini" else "openai",
                 model=vlm.model_id, max_steps=settings.max_steps,
-                prices=load_prices(args.prices))
+                prices=load_prices(args.prices), image_budget=vlm.image_budget(),
+                max_request_bytes=vlm.max_request_bytes)
             _say_dry_run(doc)
             emit(doc)
             return 0

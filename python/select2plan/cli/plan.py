@@ -116,6 +116,9 @@ def plan_tpv(args: argparse.Namespace) -> int:
     draw_robot_and_goal(ann, (rx, ry), robot.get("heading"), goal)
     if not cv2.imwrite(str(out / "annotated.png"), ann):
         raise OSError(f"{out / 'annotated.png'}: could not be written")
+    if plan.annotated is not None:  # what the VLM was shown, at its image budget's size
+        if not cv2.imwrite(str(out / "vlm_image.jpg"), plan.annotated):
+            raise OSError(f"{out / 'vlm_image.jpg'}: could not be written")
     from select2plan.planners.base import no_vlm_transcript
 
     (out / "transcript.json").write_text(json.dumps(

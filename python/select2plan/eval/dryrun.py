@@ -19,19 +19,24 @@ from pathlib import Path
 from typing import Any
 
 from select2plan.vlm.estimate import DryRunClient, Provider, TokenEstimate, dry_run_report
+from select2plan.vlm.images import ImageBudget
 
 
 def dry_run_tpv(dataset_dir: str | Path, make_planner: Callable[[DryRunClient], Any], *,
                 provider: Provider, model: str | None, runs: int, limit: int | None,
-                prices: Mapping[str, tuple[float, float]] | None = None) -> dict[str, Any]:
+                prices: Mapping[str, tuple[float, float]] | None = None,
+                image_budget: ImageBudget | None = None,
+                max_request_bytes: int | None = None) -> dict[str, Any]:
     """The dry-run report of a TPV evaluation (``make_planner(client)`` builds the planner of
-    the run around ``client``)."""
+    the run around ``client``; ``image_budget`` / ``max_request_bytes``: the run's, default
+    the provider's)."""
     from select2plan.datasets.tpv import load_tpv_dataset
     from select2plan.eval.tpv import frame_input
 
     ds = load_tpv_dataset(dataset_dir, on_error="skip")
     n = len(ds) if limit is None else min(limit, len(ds))
-    client = DryRunClient(provider, model)
+    client = DryRunClient(provider, model, image_budget=image_budget,
+                          max_request_bytes=max_request_bytes)
     planner = make_planner(client)
     for i in range(n):
         rec = ds[i]
@@ -46,12 +51,15 @@ def dry_run_tpv(dataset_dir: str | Path, make_planner: Callable[[DryRunClient], 
 def dry_run_fpv(env: Any, make_planner: Callable[[DryRunClient], Any],
                 episodes: Sequence[Any], commands: Any, *, provider: Provider,
                 model: str | None, max_steps: int,
-                prices: Mapping[str, tuple[float, float]] | None = None) -> dict[str, Any]:
+                prices: Mapping[str, tuple[float, float]] | None = None,
+                image_budget: ImageBudget | None = None,
+                max_request_bytes: int | None = None) -> dict[str, Any]:
     """The dry-run report of an FPV evaluation: each episode's first request, counted
     ``max_steps`` times (an upper bound: an episode may stop earlier with DONE)."""
     from select2plan.memory.episodic import EpisodicMemory
 
-    client = DryRunClient(provider, model)
+    client = DryRunClient(provider, model, image_budget=image_budget,
+                          max_request_bytes=max_request_bytes)
     planner = make_planner(client)
     total = TokenEstimate(0, 0, 0)
     from select2plan.vlm.estimate import conversation_tokens

@@ -169,9 +169,10 @@ class TPVEvaluation:
             latency = plan.latency_s
             danger_pred = [int(v) for v in getattr(plan, "dangerous", [])]
             retrieved = [r["uid"] for r in getattr(plan, "retrieved", [])]
+            request = getattr(plan, "request", None) or {}
         except Exception as e:  # a bad frame is a failed row, never a crashed run
             pred, error, usage, latency = [], f"{type(e).__name__}: {e}", None, 0.0
-            danger_pred, retrieved = [], []
+            danger_pred, retrieved, request = [], [], {}
         danger = set(rec.dangerous)
         pts = kp.label_map()
         others = [pts[v] for v in danger if v not in pred and v in pts]
@@ -184,7 +185,11 @@ class TPVEvaluation:
             "input_tokens": usage.input_tokens if usage else 0,
             "output_tokens": usage.output_tokens if usage else 0,
             "cost_usd": usage.cost_usd if usage else None,
-            "latency_s": round(float(latency), 4), "error": error, "retrieved": retrieved})
+            "latency_s": round(float(latency), 4), "error": error, "retrieved": retrieved,
+            # the request as sent (bytes) and its input tokens estimated before sending, next
+            # to the provider's own count above
+            "request_bytes": request.get("bytes"),
+            "input_tokens_estimate": (request.get("tokens_estimate") or {}).get("input")})
         return row
 
     # ---- the whole run ---------------------------------------------------------------------

@@ -59,8 +59,10 @@ class Plan:
     latency_s: float = 0.0
     retrieved: list[dict[str, Any]] = field(default_factory=list)
     transcript: dict[str, Any] | None = None
-    annotated: npt.NDArray[np.uint8] | None = None
+    annotated: npt.NDArray[np.uint8] | None = None  # the image the model saw (budget size)
     error: str | None = None
+    request: dict[str, Any] | None = None  # size, image budget, fit steps, token estimate
+    timings: dict[str, float] = field(default_factory=dict)  # seconds per planning stage
 
     @property
     def ok(self) -> bool:
@@ -73,7 +75,8 @@ class Plan:
                 "pixel_path": np.round(self.pixel_path.astype(np.float64), 2).tolist(),
                 "dangerous": self.dangerous, "explanation": self.explanation,
                 "usage": self.usage.to_json(), "latency_s": round(self.latency_s, 4),
-                "retrieved": self.retrieved, "error": self.error}
+                "retrieved": self.retrieved, "error": self.error, "request": self.request,
+                "timings": {k: round(v, 5) for k, v in self.timings.items()}}
 
 
 @dataclass
@@ -89,6 +92,7 @@ class Decision:
     latency_s: float = 0.0
     error: str | None = None
     transcript: dict[str, Any] | None = None
+    request: dict[str, Any] | None = None  # size, image budget, fit steps
 
 
 @runtime_checkable

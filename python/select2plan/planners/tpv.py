@@ -29,6 +29,17 @@ from select2plan.keypoints import (
 from select2plan.planners.base import Plan, TPVInput, transcript_json
 from select2plan.prompts.tpv import PromptTemplates
 from select2plan.vlm.base import VLMClient, VLMError
+from select2plan.vlm.images import (
+    EncodedImages,
+    ImageBudget,
+    client_image_budget,
+    client_request_limit,
+    encode_image,
+    fit_request,
+    pixel_digest,
+    request_record,
+    resize_to_budget,
+)
 
 if TYPE_CHECKING:
     from select2plan.memory.retriever import Retriever
@@ -248,8 +259,16 @@ class TPVPlanner:
     ``sampler`` (a :class:`~select2plan.memory.retriever.Retriever`: the store's
     :class:`~select2plan.memory.Sampler` or a Qdrant one; None for zero-shot) supplies the
     in-context examples; each needs an annotated image and a recorded answer. A VLM failure
-    (bad answers after the repair turns, HTTP errors after the retries, timeouts) is returned
-    as a failed :class:`Plan` with ``error`` set and no labels, never as a silent default.
+    (bad answers after the repair turns, HTTP errors after the retries, timeouts, a request
+    that cannot fit the provider's limit) is returned as a failed :class:`Plan` with ``error``
+    set and no labels, never as a silent default.
+
+    Images are sized for the model: the frame is resized to ``image_budget`` (default: the
+    client's, :mod:`select2plan.vlm.images`) before it is annotated, so labels are drawn at the
+    size the model sees; examples are resized and encoded once per budget and reused. A
+    request over the provider's limit is fitted (lower quality, then smaller images, then
+    fewer examples); ``Plan.request`` records its size, the budget, what was dropped and the
+    token estimate, ``Plan.timings`` the time of each stage.
     """
 
     name = "select2plan"
@@ -259,9 +278,13 @@ class TPVPlanner:
                  keypoints: KeypointParams | None = None, horizon: int = 4,
                  scenario: str = "all", crop: bool = False,
                  goal_description: str = "the red circle on the floor",
-                 leave_episode_out: bool = False) -> None:
+                 leave_episode_out: bool = False,
+                 image_budget: ImageBudget | None = None) -> None:
         if horizon < 1:
             raise ValueError(f"horizon: must be at least 1, got {horizon}")
+        if image_budget is not None and not isinstance(image_budget, ImageBudget):
+            raise ValueError(f"image_budget: expected an ImageBudget, got "
+                             f"{type(image_budget).__name__}")
         self.vlm = vlm
         self.sampler = sampler
         self.templates = templates or PromptTemplates.load()
@@ -271,72 +294,148 @@ class TPVPlanner:
         self.crop = crop
         self.goal_description = goal_description
         self.leave_episode_out = leave_episode_out
+        self.image_budget = image_budget or client_image_budget(vlm)
+        self.encoded = EncodedImages()  # stored examples, encoded once per budget
+        self._digests: dict[str, str] = {}  # stored image ref -> pixel digest (decoded once)
 
-    def examples(self, inp: TPVInput) -> tuple[list[Any], list[dict[str, Any]]]:
-        """The in-context examples for a frame, and their summaries.
+    def _stored_digest(self, ref: str) -> str:
+        d = self._digests.get(ref)
+        if d is None:
+            assert self.sampler is not None
+            d = self._digests[ref] = pixel_digest(self.sampler.image(ref))
+        return d
+
+    def retrieve(self, inp: TPVInput) -> list[Any]:
+        """The retrieved picks for a frame (most relevant first), answered records only.
 
         Only records with an answer are candidates (an unlabelled one would take an MMR slot
-        and then be dropped). The query frame is left out by its uid and its image content
-        hash, and a pick whose stored frame has the query's pixels (the same frame stored
-        under another name or encoding) is refused and retrieval is run again without it, so
-        a frame never gets its own answer back as an example."""
+        and then be dropped). The query frame is left out by its uid, and a pick whose stored
+        frame has the query's pixels (the same frame stored under another name or encoding)
+        is refused and retrieval is run again without it, so a frame never gets its own
+        answer back as an example. Each stored frame is decoded once per planner for that
+        check (its pixel digest is kept)."""
         from select2plan.memory import Filter, QueryContext
-        from select2plan.memory.store import image_ref
-        from select2plan.prompts import Example, encode_png
-        from select2plan.prompts.tpv import example_goal_description
 
         if self.sampler is None or self.scenario == "zero-shot":
-            return [], []
+            return []
         q = QueryContext(uid=inp.uid, room=inp.room, episode=inp.episode, setting="tpv",
-                         image_ref=image_ref(inp.image),
                          leave_episode_out=self.leave_episode_out)
+        live = pixel_digest(inp.image)
         refused: list[int] = []
         while True:
             picks = self.sampler.sample(inp.image, scenario=self.scenario, query=q,
                                         filter=Filter(answered=True,
                                                       exclude_rows=tuple(refused)))
-            same = [p.row for p in picks if _same_pixels(self.sampler.image(p.record.image),
-                                                         inp.image)]
+            same = [p.row for p in picks if self._stored_digest(p.record.image) == live]
             if not same:
                 break
             refused += same
-        out, info = [], []
-        for p in picks:
-            r = p.record
-            if r.answer is None:
-                continue  # a backend that ignored the filter: an unlabelled record is no example
-            ref = r.annotated_image or r.image
-            out.append(Example(image=encode_png(self.sampler.image(ref)), answer=r.answer,
-                               room=r.room, source=r.source,
-                               goal_description=example_goal_description(r.goal)))
-            info.append({"uid": r.uid, "row": p.row, "score": round(p.score, 6),
-                         "room": r.room, "source": r.source, "image": ref})
-        return out, info
+        # a backend that ignored the filter: an unlabelled record is no example
+        return [p for p in picks if p.record.answer is not None]
+
+    def _example(self, pick: Any, budget: ImageBudget) -> Any:
+        from select2plan.prompts import Example
+        from select2plan.prompts.tpv import example_goal_description
+
+        assert self.sampler is not None
+        r = pick.record
+        ref = r.annotated_image or r.image
+        sampler = self.sampler
+        return Example(image=self.encoded.get(ref, budget, lambda: sampler.image(ref)),
+                       answer=r.answer, room=r.room, source=r.source,
+                       goal_description=example_goal_description(r.goal))
+
+    @staticmethod
+    def _info(pick: Any) -> dict[str, Any]:
+        r = pick.record
+        return {"uid": r.uid, "row": pick.row, "score": round(pick.score, 6), "room": r.room,
+                "source": r.source, "image": r.annotated_image or r.image}
+
+    def examples(self, inp: TPVInput, budget: ImageBudget | None = None
+                 ) -> tuple[list[Any], list[dict[str, Any]]]:
+        """The in-context examples for a frame (images at ``budget``, default the planner's),
+        and their summaries; see :meth:`retrieve` for what is left out."""
+        b = budget or self.image_budget
+        picks = self.retrieve(inp)
+        return [self._example(p, b) for p in picks], [self._info(p) for p in picks]
+
+    def _annotate(self, inp: TPVInput, kp: Keypoints, budget: ImageBudget) -> Any:
+        """The live frame resized to ``budget`` and annotated at that size."""
+        from select2plan.annotate import annotate_tpv
+        from select2plan.keypoints import scale_pixels
+
+        small, sx, sy = resize_to_budget(inp.image, budget)
+        goal = np.asarray(inp.goal, np.float64)
+        g = scale_pixels(goal[:2], sx, sy).tolist()
+        if len(goal) > 2:
+            g.append(float(goal[2]) * sx)
+        return annotate_tpv(small, kp.scaled(sx, sy) if (sx, sy) != (1.0, 1.0) else kp,
+                            goal=g, crop=self.crop)
 
     def plan(self, inp: TPVInput, keypoints: Keypoints | None = None) -> Plan:
         """Annotate, retrieve, ask the VLM; a failed plan (``error`` set) on a VLM failure."""
-        from select2plan.annotate import annotate_tpv
-        from select2plan.prompts import build_tpv_conversation, encode_png, tpv_answer_validator
+        from select2plan.prompts import build_tpv_conversation, tpv_answer_validator
 
         t0 = time.perf_counter()
+        timings: dict[str, float] = {}
+
+        def lap(stage: str, since: float) -> float:
+            now = time.perf_counter()
+            timings[stage] = timings.get(stage, 0.0) + now - since
+            return now
+
         kp = keypoints if keypoints is not None else _keypoints_of(self.settings, inp)
-        ann = annotate_tpv(inp.image, kp, goal=inp.goal, crop=self.crop)
-        examples, info = self.examples(inp)
-        conv = build_tpv_conversation(encode_png(ann.image), kp.labels.tolist(), examples,
-                                      templates=self.templates, horizon=self.horizon,
-                                      goal_description=self.goal_description)
+        t = lap("keypoints", t0)
+        picks = self.retrieve(inp)
+        t = lap("retrieval", t)
+        annotations: dict[str, Any] = {}
+
+        def build(budget: ImageBudget, n: int) -> tuple[Any, Any]:
+            t1 = time.perf_counter()
+            key = budget.key()
+            if key not in annotations:
+                annotations[key] = self._annotate(inp, kp, budget)
+            ann = annotations[key]
+            t2 = lap("annotation", t1)
+            live = encode_image(ann.image, budget)
+            examples = [self._example(p, budget) for p in picks[:n]]
+            t3 = lap("encoding", t2)
+            conv = build_tpv_conversation(live, kp.labels.tolist(), examples,
+                                          templates=self.templates, horizon=self.horizon,
+                                          goal_description=self.goal_description)
+            lap("request", t3)
+            return conv, ann
+
+        h, w = inp.image.shape[:2]
         base = Plan(labels=[], pixel_path=kp.path([]), dangerous=[], explanation="",
-                    planner=f"{self.name}:{self.vlm.model}", keypoints=kp, retrieved=info,
-                    annotated=ann.image)
+                    planner=f"{self.name}:{self.vlm.model}", keypoints=kp, timings=timings)
+        try:
+            conv, ann, fit = fit_request(build, self.image_budget, len(picks),
+                                         client_request_limit(self.vlm), frame_size=(w, h),
+                                         what=f"{self.name}:{self.vlm.model}")
+        except VLMError as e:  # the request cannot fit the provider's limit
+            base.error = f"{type(e).__name__}: {e}"
+            base.retrieved = [self._info(p) for p in picks]
+            base.latency_s = time.perf_counter() - t0
+            return base
+        base.retrieved = [self._info(p) for p in picks[:fit.examples]]
+        base.annotated = ann.image
+        t = time.perf_counter()
+        base.request = request_record(fit, conv, self.vlm,
+                                      image_size=list(ann.image.shape[1::-1]),
+                                      frame_size=[w, h])
+        t = lap("request", t)
         try:
             reply = self.vlm.complete(conv, validate=tpv_answer_validator(
                 kp.labels.tolist(), horizon=self.horizon))
         except VLMError as e:
+            lap("vlm", t)
             base.error = f"{type(e).__name__}: {e}"
             base.transcript = transcript_json(conv, getattr(e, "text", None),
                                               getattr(e, "exchanges", ()))
             base.latency_s = time.perf_counter() - t0
             return base
+        t = lap("vlm", t)
         data = reply.data
         base.labels = [int(v) for v in data["labels"]]
         base.dangerous = [int(v) for v in data.get("dangerous", [])]
@@ -345,5 +444,7 @@ class TPVPlanner:
         base.usage = reply.usage
         base.transcript = transcript_json(conv, reply.text, reply.exchanges)
         base.transcript["reply_json"] = json.loads(json.dumps(data))
+        lap("parsing", t)
         base.latency_s = time.perf_counter() - t0
         return base
+

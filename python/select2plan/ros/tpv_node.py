@@ -338,6 +338,7 @@ def _publish_plan(node: Any, plan_pub: Any, ann_pub: Any, plan: Any, wp_floor: A
 
     from select2plan._deps import cv2_module
     from select2plan.annotate import annotate_tpv
+    from select2plan.keypoints import scale_pixels
     from select2plan.ros.messages import fill_image
 
     stamp = node.get_clock().now().to_msg()
@@ -362,6 +363,9 @@ def _publish_plan(node: Any, plan_pub: Any, ann_pub: Any, plan: Any, wp_floor: A
     img = (plan.annotated if plan.annotated is not None else
            annotate_tpv(obs.image, plan.keypoints, goal=obs.goal_px).image).copy()
     line = np.vstack([np.asarray(obs.robot_px)[None], np.asarray(wp_img)])
+    # the planner's annotated image is the one the model saw, at its image budget's size
+    line = scale_pixels(line, img.shape[1] / obs.image.shape[1],
+                        img.shape[0] / obs.image.shape[0])
     cv2.polylines(img, [np.round(line).astype(np.int32)], False, (60, 200, 60), 2, cv2.LINE_AA)
     msg = fill_image(Image(), img)
     msg.header.stamp = stamp

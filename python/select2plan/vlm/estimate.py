@@ -28,6 +28,14 @@ from typing import Any, Literal
 
 from select2plan.errors import InputError
 from select2plan.vlm.base import Conversation, ImagePart, VLMError, VLMReply
+from select2plan.vlm.images import (
+    GEMINI_IMAGE_BUDGET,
+    GEMINI_MAX_REQUEST_BYTES,
+    OPENAI_IMAGE_BUDGET,
+    OPENAI_MAX_REQUEST_BYTES,
+    ImageBudget,
+    check_request_size,
+)
 
 Provider = Literal["gemini", "openai"]
 
@@ -82,7 +90,7 @@ def image_tokens(provider: Provider, width: int, height: int) -> int:
 
 
 def image_size(part: ImagePart) -> tuple[int, int]:
-    """(width, height) of a PNG or JPEG part, read from its header (no decoding)."""
+    """(width, height) of a PNG, JPEG or WebP part, read from its header (no decoding)."""
     data = part.data
     if data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) >= 24:
         w, h = struct.unpack(">II", data[16:24])
@@ -102,7 +110,18 @@ def image_size(part: ImagePart) -> tuple[int, int]:
                 i += 2
                 continue
             i += 2 + struct.unpack(">H", data[i + 2:i + 4])[0]
-    raise InputError(f"image: not a PNG or JPEG ({part.mime_type}); its size is unknown")
+    if data[:4] == b"RIFF" and data[8:12] == b"WEBP" and len(data) >= 30:
+        chunk = data[12:16]
+        if chunk == b"VP8 ":  # lossy: 14-bit sizes after the frame tag and start code
+            w, h = struct.unpack("<HH", data[26:30])
+            return int(w & 0x3FFF), int(h & 0x3FFF)
+        if chunk == b"VP8L":  # lossless: 14-bit width-1, height-1 after the signature byte
+            b = int.from_bytes(data[21:25], "little")
+            return int((b & 0x3FFF) + 1), int(((b >> 14) & 0x3FFF) + 1)
+        if chunk == b"VP8X":  # extended: 24-bit canvas width-1, height-1
+            return (int.from_bytes(data[24:27], "little") + 1,
+                    int.from_bytes(data[27:30], "little") + 1)
+    raise InputError(f"image: not a PNG, JPEG or WebP ({part.mime_type}); its size is unknown")
 
 
 @dataclass(frozen=True)
@@ -203,12 +222,21 @@ class DryRunClient:
     conversation it is given (to estimate its tokens) and raises :class:`VLMDryRun`, which a
     planner turns into a failed plan or decision, as for any VLM error."""
 
-    def __init__(self, provider: Provider, model: str | None) -> None:
+    def __init__(self, provider: Provider, model: str | None, *,
+                 image_budget: ImageBudget | None = None,
+                 max_request_bytes: int | None = None) -> None:
         self.provider: Provider = provider
         self.model = model or "(no model)"
         self.conversations: list[Conversation] = []
+        # the provider's own image budget and request limit, so a dry run sizes requests as
+        # the real client would
+        self.image_budget = image_budget or (GEMINI_IMAGE_BUDGET if provider == "gemini"
+                                             else OPENAI_IMAGE_BUDGET)
+        self.max_request_bytes = max_request_bytes or (
+            GEMINI_MAX_REQUEST_BYTES if provider == "gemini" else OPENAI_MAX_REQUEST_BYTES)
 
     def complete(self, conversation: Conversation, *, validate: Any = None) -> VLMReply:
+        check_request_size(conversation, self.max_request_bytes, f"dry run ({self.provider})")
         self.conversations.append(conversation)
         raise VLMDryRun("dry run: nothing was sent")
 

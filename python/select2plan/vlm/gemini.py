@@ -22,6 +22,7 @@ from select2plan._deps import missing
 from select2plan.errors import InputError
 from select2plan.vlm.base import Conversation, VLMHTTPError
 from select2plan.vlm.cache import ResponseCache
+from select2plan.vlm.images import GEMINI_IMAGE_BUDGET, GEMINI_MAX_REQUEST_BYTES, ImageBudget
 from select2plan.vlm.retry import (
     ExchangeClient,
     RawAnswer,
@@ -86,10 +87,15 @@ class GeminiClient(ExchangeClient):
     OpenAPI subset), ``"json_object"`` asks for JSON without a schema, ``"none"`` asks for
     nothing. ``max_output_tokens`` bounds thinking tokens too on thinking models; set
     ``thinking_budget`` to bound those. Prices are USD per million tokens (thinking tokens are
-    billed as output). ``sleep`` / ``clock`` are injectable for tests.
+    billed as output). ``sleep`` / ``clock`` are injectable for tests. ``image_budget``
+    (default :data:`~select2plan.vlm.images.GEMINI_IMAGE_BUDGET`) is what planners resize and
+    encode images to; ``max_request_bytes`` (default 20 MB, the API's inline-request limit) is
+    checked before every send.
     """
 
     provider = "gemini"
+    default_image_budget = GEMINI_IMAGE_BUDGET
+    default_max_request_bytes = GEMINI_MAX_REQUEST_BYTES
     model_hint = "e.g. 'gemini-2.5-flash'"
 
     def __init__(self, model: str, *, api_key: str | None = None, base_url: str | None = None,
@@ -101,12 +107,15 @@ class GeminiClient(ExchangeClient):
                  price_out_per_mtok: float | None = None, deadline_s: float | None = 300.0,
                  check_schema: bool = True, sleep: Callable[[float], None] = time.sleep,
                  clock: Callable[[], float] = time.monotonic, seed: int | None = None,
-                 extra_config: Mapping[str, Any] | None = None) -> None:
+                 extra_config: Mapping[str, Any] | None = None,
+                 image_budget: ImageBudget | None = None,
+                 max_request_bytes: int | None = None) -> None:
         super().__init__(model, max_retries=max_retries, max_repairs=max_repairs,
                          deadline_s=deadline_s, cache=cache,
                          price_in_per_mtok=price_in_per_mtok,
                          price_out_per_mtok=price_out_per_mtok, check_schema=check_schema,
-                         sleep=sleep, clock=clock, seed=seed)
+                         sleep=sleep, clock=clock, seed=seed, image_budget=image_budget,
+                         max_request_bytes=max_request_bytes)
         if json_mode not in ("json_schema", "openapi", "json_object", "none"):
             raise InputError(f"json_mode: expected 'json_schema', 'openapi', 'json_object' or "
                              f"'none', got {json_mode!r}")

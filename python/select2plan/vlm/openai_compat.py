@@ -9,7 +9,6 @@ servers without schema support). The SDK's retries are off (``max_retries=0``); 
 
 from __future__ import annotations
 
-import base64
 import os
 import time
 from collections.abc import Callable, Mapping
@@ -19,6 +18,12 @@ from select2plan._deps import missing
 from select2plan.errors import InputError
 from select2plan.vlm.base import Conversation, VLMHTTPError
 from select2plan.vlm.cache import ResponseCache
+from select2plan.vlm.images import (
+    OPENAI_IMAGE_BUDGET,
+    OPENAI_MAX_REQUEST_BYTES,
+    ImageBudget,
+    data_url,
+)
 from select2plan.vlm.retry import (
     ExchangeClient,
     RawAnswer,
@@ -47,9 +52,14 @@ class OpenAICompatClient(ExchangeClient):
     schema, ``strict`` off), ``"json_object"`` (JSON without a schema), ``"none"`` (no
     ``response_format``; the answer is still parsed and validated). ``extra_body`` is passed
     through (e.g. vLLM sampling options). Prices are USD per million tokens.
+    ``image_budget`` (default :data:`~select2plan.vlm.images.OPENAI_IMAGE_BUDGET`, sized for
+    Qwen2.5-VL) is what planners resize and encode images to; ``max_request_bytes`` (default
+    20 MB) is the server's request limit, checked before every send.
     """
 
     provider = "openai"
+    default_image_budget = OPENAI_IMAGE_BUDGET
+    default_max_request_bytes = OPENAI_MAX_REQUEST_BYTES
     model_hint = "the server's model name, e.g. 'Qwen/Qwen2.5-VL-7B-Instruct'"
 
     def __init__(self, model: str, *, base_url: str, api_key: str | None = None,
@@ -60,12 +70,15 @@ class OpenAICompatClient(ExchangeClient):
                  price_out_per_mtok: float | None = None, deadline_s: float | None = 300.0,
                  check_schema: bool = True, sleep: Callable[[float], None] = time.sleep,
                  clock: Callable[[], float] = time.monotonic, seed: int | None = None,
-                 extra_body: Mapping[str, Any] | None = None) -> None:
+                 extra_body: Mapping[str, Any] | None = None,
+                 image_budget: ImageBudget | None = None,
+                 max_request_bytes: int | None = None) -> None:
         super().__init__(model, max_retries=max_retries, max_repairs=max_repairs,
                          deadline_s=deadline_s, cache=cache,
                          price_in_per_mtok=price_in_per_mtok,
                          price_out_per_mtok=price_out_per_mtok, check_schema=check_schema,
-                         sleep=sleep, clock=clock, seed=seed)
+                         sleep=sleep, clock=clock, seed=seed, image_budget=image_budget,
+                         max_request_bytes=max_request_bytes)
         if not base_url:
             raise InputError("base_url: required, e.g. 'http://localhost:8000/v1' (vLLM) or "
                              "'http://localhost:11434/v1' (Ollama)")
@@ -102,9 +115,8 @@ class OpenAICompatClient(ExchangeClient):
             content: list[dict[str, Any]] = []
             if turn.text or not turn.images:
                 content.append({"type": "text", "text": turn.text})
-            content += [{"type": "image_url", "image_url": {
-                "url": f"data:{im.mime_type};base64,{base64.b64encode(im.data).decode('ascii')}"}}
-                for im in turn.images]
+            content += [{"type": "image_url", "image_url": {"url": data_url(im)}}
+                        for im in turn.images]
             messages.append({"role": "user", "content": content})
         return messages
 

@@ -32,6 +32,12 @@ from select2plan.vlm.base import (
     VLMTimeout,
 )
 from select2plan.vlm.cache import ResponseCache, cache_key
+from select2plan.vlm.images import (
+    OPENAI_IMAGE_BUDGET,
+    OPENAI_MAX_REQUEST_BYTES,
+    ImageBudget,
+    check_request_size,
+)
 from select2plan.vlm.parsing import check_schema, extract_json
 
 REPAIR_PROMPT = ("Your previous answer was not valid: {reason}. Answer again with only a JSON "
@@ -175,6 +181,10 @@ class ExchangeClient:
     provider: str = "?"
     model_hint: str = "the provider's model name"  # the example a missing model id names
     model: str
+    #: what the provider's model reads of an image (planners resize and encode to it)
+    default_image_budget: ImageBudget = OPENAI_IMAGE_BUDGET
+    #: the largest request the provider accepts, in bytes (checked before every send)
+    default_max_request_bytes: int = OPENAI_MAX_REQUEST_BYTES
 
     def __init__(self, model: str, *, max_retries: int = 4, max_repairs: int = 2,
                  deadline_s: float | None = 300.0, backoff_initial_s: float = 1.0,
@@ -183,7 +193,8 @@ class ExchangeClient:
                  price_out_per_mtok: float | None = None, check_schema: bool = True,
                  sleep: Callable[[float], None] = time.sleep,
                  clock: Callable[[], float] = time.monotonic,
-                 seed: int | None = None) -> None:
+                 seed: int | None = None, image_budget: ImageBudget | None = None,
+                 max_request_bytes: int | None = None) -> None:
         if not isinstance(model, str) or not model.strip():
             raise InputError(f"model: a model id is required ({self.model_hint})")
         self.model = model
@@ -199,6 +210,15 @@ class ExchangeClient:
         self.rng = random.Random(seed)
         self.usage_total = Usage()
         self.requests_sent = 0  # HTTP requests, retries included (cache hits excluded)
+        if image_budget is not None and not isinstance(image_budget, ImageBudget):
+            raise InputError(f"image_budget: expected an ImageBudget, got "
+                             f"{type(image_budget).__name__}")
+        self.image_budget = image_budget or self.default_image_budget
+        limit = self.default_max_request_bytes if max_request_bytes is None \
+            else max_request_bytes
+        if isinstance(limit, bool) or not isinstance(limit, int) or limit < 1024:
+            raise InputError(f"max_request_bytes: expected an integer >= 1024, got {limit!r}")
+        self.max_request_bytes: int = limit
 
     # -- to implement --------------------------------------------------------------------
     def _send(self, conversation: Conversation) -> RawAnswer:  # pragma: no cover - abstract
@@ -276,6 +296,8 @@ class ExchangeClient:
                            f"{self.policy.max_repairs} repair turn(s): {reason}", text=text)
 
     def _send_with_retries(self, conv: Conversation, state: _State) -> RawAnswer:
+        # over the provider's limit is refused here, before anything leaves (never a 400 / 413)
+        check_request_size(conv, self.max_request_bytes, f"{self.provider} {self.model}")
         retry = 0
         while True:
             state.attempts += 1
