@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from _bench import frame_size  # benches/_bench.py (the script folder is on sys.path)
 
 from select2plan._deps import cv2_module
 from select2plan.envs import generate_frames
@@ -226,14 +227,9 @@ def check(results: dict[str, dict[str, Any]]) -> list[str]:
     return bad
 
 
-def _size(text: str) -> tuple[int, int]:
-    w, _, h = text.partition("x")
-    return int(w), int(h)
-
-
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--sizes", nargs="+", type=_size, default=[(640, 480), (1920, 1080)])
+    ap.add_argument("--sizes", nargs="+", type=frame_size, default=[(640, 480), (1920, 1080)])
     ap.add_argument("--seeds", nargs="+", type=int, help="seeds for every size (default: "
                     "0 1 2 at 640x480, 0 1 at larger sizes)")
     ap.add_argument("--frames", type=int, default=8, help="frames per room and camera")

@@ -377,3 +377,38 @@ def test_tpv_input_of_any_size_is_planned_at_the_budget():
         assert plan.request["image_size"] == [320, 240], plan.error
         (mime, data), = sent_images(srv.requests[0])
         assert image_size(ImagePart(data, mime)) == (320, 240)
+
+
+def test_fpv_decisions_are_sized_and_fitted_too():
+    """The FPV planner sends its frame at the budget, JPEG, and fits a request over the limit
+    (quality first) instead of sending it."""
+    from select2plan.envs.fpv import CommandSet
+    from select2plan.envs.fpv_offline import OfflineFPVEnv
+    from select2plan.memory.episodic import EpisodicMemory
+    from select2plan.planners.fpv import FPVPlanner
+
+    env = OfflineFPVEnv(seed=0)
+    ep = env.episodes(scene_types=["kitchen"], objects=("Fridge", "Toaster"), scenes="novel",
+                      n=1, seed=1)[0]
+    obs = env.reset(ep)
+    cmds = CommandSet.default()
+    answer = json.dumps({"current_command": 1, "next_command": 0, "explanation": "e",
+                         "objects": []})
+
+    def decide(limit: int | None, budget: ImageBudget):
+        srv = LoopbackServer(lambda req: openai_answer(answer))
+        with srv:
+            kw = {} if limit is None else {"max_request_bytes": limit}
+            planner = FPVPlanner(client_for("openai", srv, **kw), cmds, image_budget=budget)
+            mem = EpisodicMemory(commands=cmds, horizon=float(obs.agent.horizon))
+            return planner.decide(obs, ep.target, mem, 0), list(srv.requests)
+
+    png = ImageBudget(max_side=None, format="png", min_side=16)
+    big, reqs = decide(None, OPENAI_IMAGE_BUDGET.with_(quality=100, min_quality=45))
+    assert big.command == 1 and sent_images(reqs[0])[0][0] == "image/jpeg"
+    limit = int(0.5 * big.request["bytes"])
+    fitted, reqs = decide(limit, OPENAI_IMAGE_BUDGET.with_(quality=100, min_quality=45))
+    assert fitted.command == 1 and fitted.request["fit_steps"]
+    assert len(reqs) == 1 and len(reqs[0].raw) <= fitted.request["bytes"] <= limit
+    assert fitted.request["image_budget"]["quality"] < 100
+    assert decide(None, png)[0].request["image_budget"]["format"] == "png"
