@@ -148,7 +148,7 @@ def run(sizes: list[tuple[int, int]], ks: list[int], frames: int, seed: int,
             ds = load_tpv_dataset(ds_dir)
             recs = list(ds.records)
             inputs = [(frame_input(ds, r), r.keypoints) for r in recs]
-            per = perception_s(ds, recs)
+            per = perception_s(ds, recs[:3])  # the ArUco search is slow: 3 frames tell
             geo = GeometricPlanner()
             for kind in ("gemini", "openai"):
                 for k in ks:
