@@ -412,3 +412,18 @@ def test_fpv_decisions_are_sized_and_fitted_too():
     assert len(reqs) == 1 and len(reqs[0].raw) <= fitted.request["bytes"] <= limit
     assert fitted.request["image_budget"]["quality"] < 100
     assert decide(None, png)[0].request["image_budget"]["format"] == "png"
+
+
+def test_encoded_images_shared_by_threads():
+    """An evaluation plans several frames at once with one planner: the cache holds up."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    cache = EncodedImages(max_entries=3)
+    img = np.full((40, 60, 3), 9, np.uint8)
+
+    def use(i: int) -> bytes:
+        return cache.get(f"ref-{i % 5}", OPENAI_IMAGE_BUDGET, lambda: img).data
+
+    with ThreadPoolExecutor(8) as pool:
+        out = list(pool.map(use, range(400)))
+    assert len(set(out)) == 1 and len(cache) <= 3 and cache.hits + cache.misses == 400

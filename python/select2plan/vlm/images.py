@@ -25,6 +25,7 @@ import base64
 import hashlib
 import json
 import math
+import threading
 from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -227,13 +228,15 @@ def pixel_digest(image: npt.NDArray[np.uint8]) -> str:
 class EncodedImages:
     """A bounded cache of encoded images keyed by (identity, budget): a stored example is
     decoded, resized and encoded once per budget, not once per request. ``identity`` is what
-    names the image (a memory's content-hash reference); ``hits`` / ``misses`` count lookups."""
+    names the image (a memory's content-hash reference); ``hits`` / ``misses`` count lookups.
+    Safe to share between threads."""
 
     def __init__(self, max_entries: int = 2048) -> None:
         if max_entries < 1:
             raise InputError(f"max_entries: must be at least 1, got {max_entries}")
         self.max_entries = int(max_entries)
         self._items: OrderedDict[tuple[str, str], ImagePart] = OrderedDict()
+        self._lock = threading.Lock()
         self.hits = 0
         self.misses = 0
 
@@ -241,16 +244,18 @@ class EncodedImages:
             load: Callable[[], npt.NDArray[np.uint8]]) -> ImagePart:
         """The encoded image of ``identity`` at ``budget``; ``load`` decodes it on a miss."""
         key = (identity, budget.key())
-        part = self._items.get(key)
-        if part is not None:
-            self._items.move_to_end(key)
-            self.hits += 1
-            return part
-        self.misses += 1
-        part = encode_image(load(), budget)
-        self._items[key] = part
-        if len(self._items) > self.max_entries:
-            self._items.popitem(last=False)
+        with self._lock:  # planners are shared by the frames an evaluation plans at once
+            part = self._items.get(key)
+            if part is not None:
+                self._items.move_to_end(key)
+                self.hits += 1
+                return part
+            self.misses += 1
+        part = encode_image(load(), budget)  # outside the lock: encodings run in parallel
+        with self._lock:
+            self._items[key] = part
+            while len(self._items) > self.max_entries:
+                self._items.popitem(last=False)
         return part
 
     def __len__(self) -> int:
