@@ -355,3 +355,26 @@ def test_a_goal_off_the_floor_stops_the_robot_and_is_logged_once(world) -> None:
         cmd = ctl.command()
         assert (cmd.v, cmd.omega, cmd.state) == (0.0, 0.0, "failed")
     assert logs == [obs.error] and not ctl.planning
+
+
+def test_goal_topic_in_pixels_and_on_the_floor_agree(world):
+    """The ``goal`` topic's PointStamped: a pixel-frame point and the same point in the floor
+    frame give the same goal (pixel, floor, radius as seen there); a point off the floor mask
+    or not finite is an InputError naming it (the node logs it once and holds the robot)."""
+    from select2plan.ros.controller import goal_from_point
+
+    _, frame, cal = world
+    g = frame.goal
+    px, fl = goal_from_point(cal, g.x, g.y, "pixel")
+    assert px[:2] == (g.x, g.y)
+    assert fl == pytest.approx((g.floor_x, g.floor_y), abs=0.02)
+    px2, fl2 = goal_from_point(cal, g.floor_x, g.floor_y, "floor")
+    assert px2[:2] == pytest.approx((g.x, g.y), abs=1.0) and fl2 == (g.floor_x, g.floor_y)
+    assert px2[2] == pytest.approx(px[2], rel=0.05) and px[2] > 1.0
+    off = np.argwhere(~cal.floor_mask)[0]  # a non-floor pixel (row, col)
+    with pytest.raises(InputError, match="off the floor"):
+        goal_from_point(cal, float(off[1]), float(off[0]), "pixel")
+    with pytest.raises(InputError, match="off the floor"):
+        goal_from_point(cal, -5.0, 10.0, "pixel")
+    with pytest.raises(InputError, match="not a finite point"):
+        goal_from_point(cal, float("nan"), 1.0, "floor")

@@ -94,6 +94,39 @@ def floor_heading(cal: Calibration, xy: tuple[float, float], image_heading: floa
     return math.atan2(f[1, 1] - f[0, 1], f[1, 0] - f[0, 0])
 
 
+def goal_from_point(cal: Calibration, x: float, y: float, frame_id: str
+                    ) -> tuple[tuple[float, float, float], tuple[float, float]]:
+    """A goal given as a point (the ``goal`` topic's ``PointStamped``): in pixels when
+    ``frame_id`` is ``"pixel"``, else floor coordinates. Returns ((x, y, r) pixels, (x, y)
+    floor), the radius being the calibration's goal radius (0.2 m without one) as seen at that
+    point; InputError for a point that is not finite or off the floor (outside the frame or
+    the calibration's floor mask)."""
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise InputError(f"goal: ({x}, {y}) is not a finite point")
+    H = np.asarray(cal.homography, np.float64)
+    r = float(cal.goal_radius or 0.2)
+    if frame_id == "pixel":
+        fx, fy = apply_homography(H, [[x, y]])[0]
+        px, py = x, y
+    else:
+        fx, fy = x, y
+        px, py = apply_homography(np.linalg.inv(H), [[x, y]])[0]
+    if not (math.isfinite(float(px)) and math.isfinite(float(py))
+            and math.isfinite(float(fx)) and math.isfinite(float(fy))):
+        raise InputError(f"goal: ({x}, {y}) in frame {frame_id!r} is beyond the horizon")
+    ring = apply_homography(np.linalg.inv(H), [[fx + r, fy]])[0]
+    goal_px = (float(px), float(py), float(np.hypot(ring[0] - px, ring[1] - py)))
+    mask = cal.floor_mask
+    xi, yi = int(round(goal_px[0])), int(round(goal_px[1]))
+    if mask is not None:
+        h, w = mask.shape
+        if not (0 <= xi < w and 0 <= yi < h) or not mask[yi, xi]:
+            raise InputError(f"goal: ({x:g}, {y:g}) in frame {frame_id!r} is at pixel "
+                             f"({goal_px[0]:.1f}, {goal_px[1]:.1f}), off the floor (outside the "
+                             "frame or the calibration's floor mask)")
+    return goal_px, (float(fx), float(fy))
+
+
 class LastSeenGoal:
     """The goal from each frame through ``detect(image)``, and, as the fallback when a frame
     shows none (the robot standing on or next to the disc hides it), the last one seen: the

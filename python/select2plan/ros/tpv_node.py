@@ -32,6 +32,7 @@ from select2plan.ros.controller import (
     LastSeenGoal,
     Observation,
     TPVController,
+    goal_from_point,
 )
 from select2plan.ros.messages import compressed_to_bgr, image_to_bgr, quaternion_to_yaw
 
@@ -136,6 +137,8 @@ def run_tpv_node(options: NodeOptions, settings: ControlSettings,
             if options.goal_source == "topic":
                 if goal_topic[0] is None:
                     raise InputError("goal: nothing received yet (goal_source:=topic)")
+                if isinstance(goal_topic[0], InputError):
+                    raise goal_topic[0]
                 return goal_topic[0]
             return st["goal"](image)
 
@@ -206,23 +209,17 @@ def run_tpv_node(options: NodeOptions, settings: ControlSettings,
                                            floor_heading=yaw)
 
         def on_goal(msg: Any) -> None:
-            from select2plan.envs.tpv.camera import apply_homography
-
             cal = st["cal"]
             if cal is None:
                 return
-            x, y = float(msg.point.x), float(msg.point.y)
-            r = float(cal.goal_radius or 0.2)
-            if msg.header.frame_id == "pixel":
-                f = apply_homography(cal.homography, [[x, y]])[0]
-                ring = apply_homography(np.linalg.inv(cal.homography),
-                                        [[f[0] + r, f[1]]])[0]
-                goal_topic[0] = ((x, y, float(np.hypot(*(ring - [x, y])))),
-                                 (float(f[0]), float(f[1])))
-            else:
-                px = apply_homography(np.linalg.inv(cal.homography), [[x, y], [x + r, y]])
-                goal_topic[0] = ((float(px[0, 0]), float(px[0, 1]),
-                                  float(np.hypot(*(px[1] - px[0])))), (x, y))
+            try:
+                goal_topic[0] = goal_from_point(cal, float(msg.point.x), float(msg.point.y),
+                                                msg.header.frame_id)
+            except InputError as e:  # logged once; the robot stops until a good goal comes
+                goal_topic[0] = e
+                if st.get("goal_error") != str(e):
+                    st["goal_error"] = str(e)
+                    log.error(str(e))
 
         node.create_subscription(PoseStamped, "robot_pose", on_pose, 10)
         node.create_subscription(PointStamped, "goal", on_goal, 10)
