@@ -186,10 +186,11 @@ def test_labels_are_legible_at_the_budget_size(hd_set, budget):
         np.fill_diagonal(overlap, False)
         assert not overlap.any()
         # the label of each keypoint sits at its scaled pixel
-        sx = ann.image.shape[1] / 1920
+        sx, sy = ann.image.shape[1] / 1920, ann.image.shape[0] / 1080
         for lab, (x, y) in ann.label_to_xy.items():
             ox, oy = rec.keypoints.point(lab)
             assert x == pytest.approx((ox + 0.5) * sx - 0.5, abs=0.01)
+            assert y == pytest.approx((oy + 0.5) * sy - 0.5, abs=0.01)
 
 
 def test_min_label_height_is_what_the_annotator_draws():
