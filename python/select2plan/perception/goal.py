@@ -104,6 +104,57 @@ def _polygon_stats(p: npt.NDArray[np.float64]) -> tuple[float, float, float, flo
     return abs(a), per, cx, cy
 
 
+def _fit_circle(p: npt.NDArray[np.float64], radius: float | None
+                ) -> tuple[float, float, float, float] | None:
+    """Circle through floor points [n, 2]: (cx, cy, r, rms residual); the algebraic (Kasa) fit,
+    then Gauss-Newton on the geometric distance with ``r`` held at ``radius`` when given.
+    None when the points do not fix a circle."""
+    if len(p) < 3:
+        return None
+    A = np.column_stack([2 * p, np.ones(len(p))])
+    b = (p * p).sum(axis=1)
+    sol, *_ = np.linalg.lstsq(A, b, rcond=None)
+    c = sol[:2]
+    r2 = float(sol[2] + c @ c)
+    if not np.isfinite(sol).all() or r2 <= 0:
+        return None
+    r = math.sqrt(r2) if radius is None else float(radius)
+    for _ in range(20):
+        d = p - c
+        dist = np.linalg.norm(d, axis=1)
+        if (dist < 1e-12).any():
+            return None
+        J = -d / dist[:, None]
+        res = dist - r
+        if radius is None:
+            J = np.column_stack([J, -np.ones(len(p))])
+        step, *_ = np.linalg.lstsq(J, -res, rcond=None)
+        c = c + step[:2]
+        if radius is None:
+            r = float(r + step[2])
+        if float(np.abs(step).max()) < 1e-9 * max(r, 1e-9):
+            break
+    res = np.linalg.norm(p - c, axis=1) - r
+    if not (np.isfinite(c).all() and r > 0):
+        return None
+    return float(c[0]), float(c[1]), float(r), float(np.sqrt(np.mean(res * res)))
+
+
+def _hidden_outline(pts: npt.NDArray[np.float64], floor_dist: npt.NDArray[np.float32] | None,
+                    shape: tuple[int, int], margin: float = 2.5) -> npt.NDArray[np.bool_]:
+    """Which outline pixels [n, 2] are an edge of what hides the disc rather than the disc's
+    own rim: within ``margin`` px of the image border or of a pixel off the floor mask
+    (furniture in front of the disc is not floor)."""
+    h, w = shape
+    x, y = pts[:, 0], pts[:, 1]
+    hidden = (x < margin) | (y < margin) | (x > w - 1 - margin) | (y > h - 1 - margin)
+    if floor_dist is not None:
+        xi = np.clip(np.round(x).astype(np.int64), 0, w - 1)
+        yi = np.clip(np.round(y).astype(np.int64), 0, h - 1)
+        hidden |= floor_dist[yi, xi] <= margin
+    return np.asarray(hidden, dtype=bool)
+
+
 def goal_candidates(
     image_bgr: npt.NDArray[np.uint8],
     *,
@@ -114,6 +165,7 @@ def goal_candidates(
     min_circularity: float = 0.6,
     floor_fraction: float = 0.8,
     radius_tolerance: float = 0.4,
+    hidden_fraction: float = 0.1,
 ) -> list[GoalCandidate]:
     """Every red blob that can be the goal, a flat red disc on the floor.
 
@@ -122,19 +174,26 @@ def goal_candidates(
     floor (dilated 2 px; red furniture does not); with ``homography`` (image pixels -> floor),
     its outline put on the floor is a disc (circularity ``4 pi A / P^2`` >= ``min_circularity``
     there, where a disc seen in perspective is round again) of ``radius`` floor units
-    (+- ``radius_tolerance``, partly hidden discs are smaller) when ``radius`` is given, and its
-    centre is the disc's centre on the floor (the pixel centroid of an ellipse in perspective
-    is not); without one, its circularity in pixels. Largest first.
+    (+- ``radius_tolerance``) when ``radius`` is given, and its centre is the disc's centre on
+    the floor (the pixel centroid of an ellipse in perspective is not); without one, its
+    circularity in pixels. A disc partly hidden (by furniture, off the floor mask, or by the
+    image border) is not round: with a homography and a floor mask, when more than
+    ``hidden_fraction`` of its outline is such an edge, a circle is fitted on the floor to the
+    rest of the outline (its own rim) instead, and the blob is kept when the rim lies on that
+    circle (rms within 8 % of the radius), the circle's radius passes the test above, and the
+    whole blob lies inside it. Largest first.
     """
     cv2 = cv2_module()
     img = as_bgr_image(image_bgr)
     h, w = img.shape[:2]
     fm = None
+    floor_dist = None
     if floor_mask is not None:
         from select2plan.perception.floor import check_floor_mask
 
-        fm = cv2.dilate(check_floor_mask(floor_mask, (h, w), name="floor_mask").astype(
-            np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+        raw = check_floor_mask(floor_mask, (h, w), name="floor_mask").astype(np.uint8)
+        fm = cv2.dilate(raw, np.ones((5, 5), np.uint8)).astype(bool)
+        floor_dist = cv2.distanceTransform(raw, cv2.DIST_L2, 3)
     H = None
     if homography is not None:
         from select2plan.camera_model import homography_from_json
@@ -166,9 +225,19 @@ def goal_candidates(
             if poly is None:
                 continue
             fa, fp, fx, fy = _polygon_stats(poly)
-            if fp <= 0 or 4.0 * math.pi * fa / (fp * fp) < float(min_circularity):
-                continue
-            fr = math.sqrt(fa / math.pi)
+            hidden = _hidden_outline(pts, floor_dist, (h, w)) if fm is not None else None
+            if hidden is not None and hidden.mean() > float(hidden_fraction):
+                fit = _fit_circle(poly[~hidden], radius)
+                if fit is None:
+                    continue
+                fx, fy, fr, rms = fit
+                if rms > 0.08 * fr or (np.linalg.norm(poly - (fx, fy), axis=1)
+                                       > 1.08 * fr).any():
+                    continue
+            else:
+                if fp <= 0 or 4.0 * math.pi * fa / (fp * fp) < float(min_circularity):
+                    continue
+                fr = math.sqrt(fa / math.pi)
             if radius is not None and abs(fr / radius - 1.0) > float(radius_tolerance):
                 continue
             Hi = np.asarray(np.linalg.inv(H), dtype=np.float64)
