@@ -370,9 +370,10 @@ def draw_robot(img: FloatArray, static: StaticView, camera: PinholeCamera, rays:
         return
     fidx = zb.face[ys, xs]
     top = fidx == 0
-    side_col = np.array([faces[i].color for i in fidx[~top]])
-    side_sh = np.array([shade(faces[i].normal) for i in fidx[~top]])[:, None]
-    img[ys[~top], xs[~top]] = side_col * side_sh
+    if (~top).any():  # a robot seen from right above (or half hidden) can show its top alone
+        side_col = np.array([faces[i].color for i in fidx[~top]])
+        side_sh = np.array([shade(faces[i].normal) for i in fidx[~top]])[:, None]
+        img[ys[~top], xs[~top]] = side_col * side_sh
     if top.any():
         bits = marker_bits()
         ty, tx = ys[top].astype(np.float64), xs[top].astype(np.float64)
