@@ -145,6 +145,35 @@ def test_locator_checks_the_image_size(synthetic_frames):
         ArucoLocator(camera="cam")  # type: ignore[arg-type]
 
 
+# Frames of the benchmark that the previous pass 3 missed (seed, room, camera, robot pose): a
+# 10-12 px marker seen obliquely, a 5-10 px marker at a grazing angle. No quadrilateral reaches
+# pass 3 near either, and the old "dark square in a white ring" filter ranked the marker below
+# its top 10 (the robot's dark body, seen below the marker plane, darkens the ring); the
+# marker's pattern matched on the marker plane ranks it first or second.
+_HARD_MARKERS = [
+    (1, 0, 1, (2.052, 4.927, 2.894)),
+    (2, 0, 0, (0.586, 1.356, -3.091)),
+]
+
+
+@pytest.mark.parametrize("seed,room,cam,pose", _HARD_MARKERS)
+def test_pass3_finds_small_oblique_markers(seed, room, cam, pose):
+    from select2plan.envs import generate_scene
+
+    f = generate_scene(seed, room, cam).render(pose)
+    d = ArucoLocator(camera=f.camera_model, marker=f.marker,
+                     floor_mask=f.floor_mask).locate(f.image)
+    assert d.source == "marker-verify"
+    assert d.floor_xy is not None and math.hypot(d.floor_xy[0] - pose[0],
+                                                 d.floor_xy[1] - pose[1]) < 0.03
+    assert d.floor_heading is not None and _angle(d.floor_heading, pose[2]) < 5
+
+
+def test_verify_top_is_checked():
+    with pytest.raises(InputError, match="verify_top"):
+        ArucoLocator(verify_top=0)
+
+
 def test_apriltag_dictionary():
     d = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11)
     tag = cv2.aruco.generateImageMarker(d, 3, 80)
@@ -188,6 +217,25 @@ def test_goal_found_in_every_session_frame(synthetic_frames):
                                   radius=f.goal.floor_radius)
         assert math.hypot(x - f.goal.x, y - f.goal.y) < 0.6 * f.goal.radius
         assert abs(r - f.goal.radius) < 0.1 * f.goal.radius
+
+
+def test_goal_partly_hidden_by_furniture_is_circle_fitted():
+    """A goal disc more than half hidden by furniture (seed 1, room 1, camera 0): what is seen
+    is a segment, neither round nor of the disc's area; the circle fitted on the floor to its
+    visible rim finds the disc's centre. Red furniture is still refused (test above)."""
+    from select2plan.envs import generate_scene
+
+    f = generate_scene(1, 1, 0).render((3.974, 0.739, -2.704), goal_floor=(6.538, 1.498))
+    g = f.goal
+    assert g is not None
+    for radius in (g.floor_radius, None):  # known radius, or fitted
+        x, y, r = detect_red_goal(f.image, floor_mask=f.floor_mask,
+                                  homography=f.image_to_floor, radius=radius)
+        assert math.hypot(x - g.x, y - g.y) < 0.2 * g.radius
+        assert abs(r - g.radius) < 0.1 * g.radius
+    # without the floor mask nothing says what hides the disc: not taken for a goal
+    with pytest.raises(GoalNotFound):
+        detect_red_goal(f.image, homography=f.image_to_floor, radius=g.floor_radius)
 
 
 def test_goal_bad_input(synthetic_frames):
@@ -441,3 +489,32 @@ def test_heading_from_a_box_track():
     assert heading_from_track([(10, 10), (11, 10)], min_step=4) is None  # not moved enough
     h = heading_from_track([(10, 10), (13, 14), (16, 18)], min_step=4)
     assert h is not None and abs(h - math.atan2(4, 3)) < 1e-9
+
+
+def test_a_robot_showing_only_its_top_is_rendered():
+    """Seed 3, room 0: a robot behind a box shows a sliver of its top plate and no side; the
+    renderer raised a shape error there (found by the localised closed loop)."""
+    from select2plan.envs import generate_scene
+
+    sc = generate_scene(3, 0, 0)
+    f = sc.render((4.572, 4.135, -3.118))
+    static = np.clip(sc._render_static().image, 0, 255)
+    assert f.image.shape == (480, 640, 3)
+    changed = np.abs(f.image.astype(float) - static).max(axis=2) > 40
+    assert changed.sum() > 0  # the visible top was painted
+    with pytest.raises(RobotNotFound):  # too little of the marker for any pass
+        ArucoLocator(camera=f.camera_model, marker=f.marker,
+                     floor_mask=f.floor_mask).locate(f.image)
+
+
+def test_plane_warp_is_the_point_by_point_resampling(synthetic_frames):
+    """Pass 3's map of the marker plane: the homography warp (no lens distortion) gives the
+    same pixels and validity as projecting every map point (the path for distortion)."""
+    f = synthetic_frames[0]
+    loc = ArucoLocator(camera=f.camera_model, marker=f.marker, floor_mask=f.floor_mask)
+    gray = cv2.cvtColor(f.image, cv2.COLOR_BGR2GRAY)
+    res = f.marker.size / 6 / 1.5
+    a, va = loc._plane_warp(gray, -1.0, 8.0, res, 300, 320)
+    b, vb = loc._plane_remap(gray, -1.0, 8.0, res, 300, 320)
+    assert va.mean() > 0.2 and (va == vb).mean() > 0.999
+    assert np.abs(a - b)[va & vb].max() < 0.5

@@ -13,11 +13,14 @@ Three passes, each only when the one before found nothing:
 2. the detector again on upscaled regions of interest around the quadrilaterals pass 1 rejected
    (bits too small to read at the frame's resolution), or on the whole frame upscaled when it
    is small;
-3. with a camera model and the marker's size and height: the quadrilaterals passes 1-2 rejected
-   (bits too small to decode) are put on the marker's plane; those that make a square of the
-   marker's size on the floor are compared with the marker's own pattern as the camera would
-   see it there, at each of the square's four orientations (normalised cross-correlation); the
-   best match above ``min_score`` is the marker (``source="marker-verify"``).
+3. with a camera model and the marker's size and height: candidates are the quadrilaterals
+   passes 1-2 rejected (bits too small to decode) that make a square of the marker's size on
+   the marker's plane, and the peaks of the marker's pattern matched on the frame resampled
+   onto that plane (where perspective is undone; this finds markers too small, oblique or
+   partly hidden for any quadrilateral); the best-matching few are verified by comparing the
+   marker's pattern as the camera would see it with the frame (normalised cross-correlation,
+   whole marker and code bits alone); the best above ``min_score`` is the marker
+   (``source="marker-verify"``).
 
 With a camera model the marker centre's ray is intersected with the marker plane and dropped to
 the floor: the point (pixels and metres) is the robot's floor contact point, and the heading is
@@ -28,6 +31,7 @@ labelled ``method="marker_centre"``.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -45,6 +49,29 @@ from select2plan.perception._common import (
 #: AprilTag dictionaries OpenCV's aruco module reads natively (pass them as ``dictionary``).
 APRILTAG_DICTIONARIES = ("DICT_APRILTAG_16h5", "DICT_APRILTAG_25h9", "DICT_APRILTAG_36h10",
                          "DICT_APRILTAG_36h11")
+
+
+@dataclass(frozen=True)
+class _PlaneMatch:
+    """Pass 3's match of the marker pattern on the marker plane: ``resp`` [ny, nx] the best
+    correlation over ``headings`` (index ``best``), map pixel (i, j) at plane point
+    (x0 + j res, y0 - i res)."""
+
+    resp: npt.NDArray[np.float32]
+    best: npt.NDArray[np.int64]
+    headings: list[float]
+    x0: float
+    y0: float
+    res: float
+
+    def score_at(self, x: float, y: float, radius: float) -> float:
+        """The best correlation within ``radius`` metres of plane point (x, y); -1 off the
+        map."""
+        r = max(int(math.ceil(radius / self.res)), 0)
+        j, i = int(round((x - self.x0) / self.res)), int(round((self.y0 - y) / self.res))
+        ny, nx = self.resp.shape
+        win = self.resp[max(i - r, 0):min(i + r + 1, ny), max(j - r, 0):min(j + r + 1, nx)]
+        return float(win.max()) if win.size else -1.0
 
 
 def marker_pose(corners: npt.ArrayLike) -> tuple[float, float, float]:
@@ -109,13 +136,15 @@ class ArucoLocator:
     to robots standing on the floor (their floor contact pixel on the mask, dilated by 3 px).
     ``upscale`` enables pass 2; ``min_score`` is pass 3's correlation threshold over the whole
     marker, ``min_code_score`` over its code bits alone (a wall corner or an edge correlates
-    with the black border, not with the code).
+    with the black border, not with the code); ``verify_top`` is how many of pass 3's
+    candidates (best plane-match score first) get the full verification.
     """
 
     def __init__(self, dictionary: str = "DICT_4X4_50", marker_id: int | None = None, *,
                  camera: CameraModel | None = None, marker: RobotMarker | None = None,
                  floor_mask: npt.ArrayLike | None = None, upscale: bool = True,
-                 min_score: float = 0.75, min_code_score: float = 0.7) -> None:
+                 min_score: float = 0.75, min_code_score: float = 0.7,
+                 verify_top: int = 8) -> None:
         cv2 = cv2_module()
         if marker is not None:
             if not isinstance(marker, RobotMarker):
@@ -132,6 +161,8 @@ class ArucoLocator:
                              f"{marker_id!r}")
         if camera is not None and not isinstance(camera, CameraModel):
             raise InputError(f"camera: expected a CameraModel, got {type(camera).__name__}")
+        if isinstance(verify_top, bool) or not isinstance(verify_top, int) or verify_top < 1:
+            raise InputError(f"verify_top: expected an int >= 1, got {verify_top!r}")
         for nm, v in (("min_score", min_score), ("min_code_score", min_code_score)):
             if not 0.0 < float(v) < 1.0:
                 raise InputError(f"{nm}: expected a number in (0, 1), got {v}")
@@ -149,9 +180,10 @@ class ArucoLocator:
         self.upscale = bool(upscale)
         self.min_score = float(min_score)
         self.min_code_score = float(min_code_score)
+        self.verify_top = int(verify_top)
         self._dict = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary))
         self._detector: Any = cv2.aruco.ArucoDetector(self._dict, small_marker_parameters())
-        self._templates: dict[tuple[int, float], Any] = {}
+        self._templates: dict[tuple[int, float], Any] = {}  # marker bits, plane templates
 
     # ---- passes 1 and 2 -------------------------------------------------------------------
 
@@ -343,48 +375,99 @@ class ArucoLocator:
         # a candidate's centre can be most of a bit cell off: every start at 5 centres
         shifts = [(0.0, 0.0), (0.7 * cell, 0.0), (-0.7 * cell, 0.0), (0.0, 0.7 * cell),
                   (0.0, -0.7 * cell)]
-        best_s, th, ox, oy = max((score(t, sx, sy), t, sx, sy) for t in starts
-                                 for sx, sy in shifts)
-        for step_pos, step_deg in ((0.5 * cell, 2.0), (0.25 * cell, 1.0), (0.12 * cell, 0.5)):
-            moved = True
-            while moved:
-                moved = False
-                for dx, dy, dt in ((step_pos, 0, 0), (-step_pos, 0, 0), (0, step_pos, 0),
-                                   (0, -step_pos, 0), (0, 0, step_deg), (0, 0, -step_deg)):
-                    if math.hypot(ox + dx, oy + dy) > 2.0 * cell:
-                        continue
-                    sc = score(th + math.radians(dt), ox + dx, oy + dy)
-                    if sc > best_s + 1e-9:
-                        best_s, ox, oy, th, moved = sc, ox + dx, oy + dy, th + math.radians(dt), \
-                            True
+        coarse = sorted(((score(t, sx, sy), t, sx, sy) for t in starts for sx, sy in shifts),
+                        reverse=True)
+        seeds = [coarse[0]]  # the local search from the best start and the 2 best others
+        for c in coarse[1:]:
+            if len(seeds) >= 3:
+                break
+            if all(abs(math.remainder(c[1] - q[1], 2 * math.pi)) > math.radians(6)
+                   or math.hypot(c[2] - q[2], c[3] - q[3]) > 0.5 * cell for q in seeds):
+                seeds.append(c)
+
+        def refine(best_s: float, th: float, ox: float, oy: float
+                   ) -> tuple[float, float, float, float]:
+            for step_pos, step_deg in ((0.5 * cell, 2.0), (0.25 * cell, 1.0),
+                                       (0.12 * cell, 0.5)):
+                moved = True
+                while moved:
+                    moved = False
+                    for dx, dy, dt in ((step_pos, 0, 0), (-step_pos, 0, 0), (0, step_pos, 0),
+                                       (0, -step_pos, 0), (0, 0, step_deg), (0, 0, -step_deg)):
+                        if math.hypot(ox + dx, oy + dy) > 2.0 * cell:
+                            continue
+                        sc = score(th + math.radians(dt), ox + dx, oy + dy)
+                        if sc > best_s + 1e-9:
+                            best_s, ox, oy, th = sc, ox + dx, oy + dy, th + math.radians(dt)
+                            moved = True
+            return best_s, th, ox, oy
+
+        best_s, th, ox, oy = max(refine(*q) for q in seeds)
         # the code itself must match too: a corner or an edge correlates with the border alone
         if score(th, ox, oy, inner=True) < self.min_code_score:
             return None
         return cx + ox, cy + oy, math.atan2(math.sin(th), math.cos(th)), best_s
 
-    def _plane_blobs(self, gray: Any, count: int = 8) -> list[tuple[float, float]]:
-        """More candidates, for markers whose square passes 1-2 did not even find: the frame
-        resampled onto the marker plane (1.5 map pixels per bit cell, within 12 m of the
-        camera, on the floor mask), filtered for "a darker square of the marker's size inside
-        a white ring" (the black border and bits in their white quiet zone); the ``count``
-        strongest local maxima, as plane points."""
+    def _plane_templates(self, res: float) -> list[tuple[float, Any]]:
+        """The marker and a half-cell white margin as seen on the marker plane sampled every
+        ``res`` metres (3x3 samples per map pixel), every 15 degrees of heading:
+        ``[(heading, template)]``, cached per resolution."""
+        assert self.marker is not None
+        key = (int(self.marker_id or 0), round(res, 9))
+        if key not in self._templates:
+            side = float(self.marker.size)
+            cell = side / (int(self._dict.markerSize) + 2)
+            n = int(math.ceil((side + cell) / res)) | 1
+            sub = (np.arange(3) + 0.5) / 3 - 0.5
+            j = (np.arange(n) - (n - 1) / 2)[None, :, None, None] + sub[None, None, None, :]
+            i = (np.arange(n) - (n - 1) / 2)[:, None, None, None] + sub[None, None, :, None]
+            dx, dy = j * res + 0 * i, -i * res + 0 * j  # map rows go toward -y
+            out = []
+            for deg in range(0, 360, 15):
+                t = math.radians(deg)
+                c, s = math.cos(t), math.sin(t)
+                v = self._marker_values(dx * c + dy * s, -dx * s + dy * c)
+                out.append((t, v.mean(axis=(2, 3)).astype(np.float32)))
+            self._templates[key] = out
+        return self._templates[key]
+
+    def _plane_warp(self, gray: Any, x0: float, y0: float, res: float, nx: int, ny: int
+                    ) -> tuple[Any, Any]:
+        """The frame on the marker plane's map (pixel (i, j) at plane point (x0 + j res,
+        y0 - i res)) and where that map is valid (in view, in front of the camera, above the
+        floor mask): without lens distortion each plane is a homography of the image, so
+        ``cv2.warpPerspective`` does it (what :meth:`_plane_remap` does point by point)."""
         cv2 = cv2_module()
         assert self.camera is not None and self.marker is not None
-        cam, z, side = self.camera, self.marker.height, self.marker.size
-        cell = side / (int(self._dict.markerSize) + 2)
-        res = cell / 1.5
-        ys, xs = np.mgrid[0:cam.height:8, 0:cam.width:8]
-        pts = cam.intersect_plane(np.column_stack([xs.ravel(), ys.ravel()]), z)
-        ok = np.isfinite(pts[:, 0])
-        ok[ok] &= np.linalg.norm(pts[ok, :2] - cam.position[:2], axis=1) < 12.0
-        if not ok.any():
-            return []
-        lo, hi = pts[ok, :2].min(axis=0) - 0.3, pts[ok, :2].max(axis=0) + 0.3
-        nx, ny = int((hi[0] - lo[0]) / res) + 1, int((hi[1] - lo[1]) / res) + 1
-        if nx * ny > 4_000_000 or nx < 8 or ny < 8:
-            return []
+        cam, z = self.camera, self.marker.height
+        grid = np.array([[res, 0.0, x0], [0.0, -res, y0], [0.0, 0.0, 1.0]])
+
+        def to_image(height: float) -> Any:
+            return cam.K @ np.column_stack([cam.R[:, 0], cam.R[:, 1],
+                                            height * cam.R[:, 2] + cam.t]) @ grid
+
+        M = to_image(z)
+        flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+        pm = cv2.warpPerspective(gray.astype(np.float32), M, (nx, ny), flags=flags,
+                                 borderMode=cv2.BORDER_CONSTANT, borderValue=-1.0)
+        jj, ii = np.meshgrid(np.arange(nx, dtype=np.float32), np.arange(ny, dtype=np.float32))
+        valid = (pm >= 0) & (M[2, 0] * jj + M[2, 1] * ii + M[2, 2] > 0)  # camera depth > 0
+        if self.floor_mask is not None:
+            F = to_image(0.0)
+            on = cv2.warpPerspective(self.floor_mask.astype(np.uint8), F, (nx, ny),
+                                     flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+                                     borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+            valid &= (on > 0) & (F[2, 0] * jj + F[2, 1] * ii + F[2, 2] > 0)
+        return pm, valid
+
+    def _plane_remap(self, gray: Any, x0: float, y0: float, res: float, nx: int, ny: int
+                     ) -> tuple[Any, Any]:
+        """:meth:`_plane_warp` for a camera with lens distortion: every map point projected."""
+        cv2 = cv2_module()
+        assert self.camera is not None and self.marker is not None
+        cam, z = self.camera, self.marker.height
         jj, ii = np.meshgrid(np.arange(nx, dtype=np.float64), np.arange(ny, dtype=np.float64))
-        wx, wy = lo[0] + jj.ravel() * res, hi[1] - ii.ravel() * res
+        wx, wy = x0 + jj.ravel() * res, y0 - ii.ravel() * res
         uv, depth = cam.project(np.column_stack([wx, wy, np.full(nx * ny, z)]))
         uv[depth <= 0] = -10.0
         pm = cv2.remap(gray.astype(np.float32), uv[:, 0].reshape(ny, nx).astype(np.float32),
@@ -400,27 +483,74 @@ class ArucoLocator:
             on = np.zeros(nx * ny, bool)
             on[inside] = self.floor_mask[px[inside, 1], px[inside, 0]]
             valid &= on.reshape(ny, nx)
+        return pm, valid
+
+    def _plane_match(self, gray: Any) -> _PlaneMatch | None:
+        """The frame resampled onto the marker plane (1.5 map pixels per bit cell, within 12 m
+        of the camera, on the floor mask), where the marker is a square again whatever the
+        camera's perspective, matched with the marker's own pattern at 24 headings
+        (normalised cross-correlation, :meth:`_plane_templates`); None when the plane is not
+        in view."""
+        cv2 = cv2_module()
+        assert self.camera is not None and self.marker is not None
+        cam, z = self.camera, self.marker.height
+        cell = self.marker.size / (int(self._dict.markerSize) + 2)
+        res = cell / 1.5
+        ys, xs = np.mgrid[0:cam.height:8, 0:cam.width:8]
+        pts = cam.intersect_plane(np.column_stack([xs.ravel(), ys.ravel()]), z)
+        ok = np.isfinite(pts[:, 0])
+        ok[ok] &= np.linalg.norm(pts[ok, :2] - cam.position[:2], axis=1) < 12.0
+        if not ok.any():
+            return None
+        lo, hi = pts[ok, :2].min(axis=0) - 0.3, pts[ok, :2].max(axis=0) + 0.3
+        nx, ny = int((hi[0] - lo[0]) / res) + 1, int((hi[1] - lo[1]) / res) + 1
+        if nx * ny > 4_000_000 or nx < 16 or ny < 16:
+            return None
+        if cam.distortion is None or not np.any(cam.distortion):
+            pm, valid = self._plane_warp(gray, float(lo[0]), float(hi[1]), res, nx, ny)
+        else:
+            pm, valid = self._plane_remap(gray, float(lo[0]), float(hi[1]), res, nx, ny)
         pm = np.where(pm >= 0, pm, 0.0).astype(np.float32)
-        r_in = 0.45 * side / res
-        r1, r2 = 0.78 * side / res, (0.71 * side + 0.9 * cell) / res
-        k = int(math.ceil(r2)) + 1
-        yy, xx = np.mgrid[-k:k + 1, -k:k + 1]
-        rr = np.hypot(xx, yy)
-        inner = (rr <= r_in).astype(np.float32)
-        ring = ((rr >= r1) & (rr <= r2)).astype(np.float32)
-        resp = (cv2.filter2D(pm, -1, ring / ring.sum()) - cv2.filter2D(pm, -1, inner
-                                                                         / inner.sum()))
-        resp[~valid] = -1e9
-        peaks = (resp == cv2.dilate(resp, np.ones((2 * k + 1, 2 * k + 1), np.uint8))) & (
-            resp > 0)
+        tpls = self._plane_templates(res)
+        n = tpls[0][1].shape[0]
+        if nx < n or ny < n:
+            return None
+        resp = np.full((ny, nx), -1.0, np.float32)
+        best_t = np.zeros((ny, nx), np.int64)
+        r0 = n // 2
+        for k, (_, tpl) in enumerate(tpls):
+            m = cv2.matchTemplate(pm, tpl, cv2.TM_CCOEFF_NORMED)
+            view = resp[r0:r0 + m.shape[0], r0:r0 + m.shape[1]]
+            better = m > view
+            view[better] = m[better]
+            best_t[r0:r0 + m.shape[0], r0:r0 + m.shape[1]][better] = k
+        resp[~valid | ~np.isfinite(resp)] = -1.0
+        return _PlaneMatch(resp, best_t, [t for t, _ in tpls], float(lo[0]), float(hi[1]), res)
+
+    def _plane_blobs(self, match: _PlaneMatch, count: int = 8
+                     ) -> list[tuple[float, float, float, float]]:
+        """Candidates for markers whose square passes 1-2 did not even find: the ``count``
+        strongest local maxima (half a marker apart) of :meth:`_plane_match`, as ``(x, y,
+        heading, match score)`` on the marker plane."""
+        cv2 = cv2_module()
+        assert self.marker is not None
+        resp, res = match.resp, match.res
+        m_win = 2 * int(math.ceil(0.5 * self.marker.size / res)) + 1
+        peaks = (resp == cv2.dilate(resp, np.ones((m_win, m_win), np.uint8))) & (resp > 0)
         iy, ix = np.nonzero(peaks)
         order = np.argsort(-resp[iy, ix])[:count]
-        return [(float(lo[0] + ix[o] * res), float(hi[1] - iy[o] * res)) for o in order]
+        return [(match.x0 + ix[o] * res, match.y0 - iy[o] * res,
+                 match.headings[int(match.best[iy[o], ix[o]])], float(resp[iy[o], ix[o]]))
+                for o in order]
 
     def _verify_candidates(self, img: npt.NDArray[np.uint8], rejected: list[Any]
                            ) -> tuple[float, float, float, float] | None:
-        """Pass 3: the best verified candidate above ``min_score`` (see :meth:`_verify`);
-        squares within half a marker of a better-shaped one are tried once."""
+        """Pass 3: the best verified candidate above ``min_score`` (see :meth:`_verify`).
+        Candidates are the rejected quadrilaterals that make a marker-sized square on the
+        plane (squares within half a marker of a better-shaped one are tried once) and the
+        peaks of the plane match (:meth:`_plane_blobs`, tried even near a quadrilateral: a
+        rough quad's centre can be a few cm off); the full verification, the slow part, runs
+        on the ``verify_top`` candidates of best plane-match score."""
         cv2 = cv2_module()
         assert self.marker is not None
         gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
@@ -433,10 +563,25 @@ class ArucoLocator:
             squares.append(sq)
             if len(squares) >= 24:
                 break
-        # blobs are tried even near a quadrilateral: a rough quad's centre can be a few cm off
-        squares += [(x, y, None, 1.0) for x, y in self._plane_blobs(gray, 10)]
+        cell = self.marker.size / (int(self._dict.markerSize) + 2)
+        match = self._plane_match(gray)
+        ranked: list[tuple[float, float, float, float | None]] = []
+        if match is None:  # no plane map: every square, in shape order
+            ranked = [(0.0, x, y, a) for x, y, a, _ in squares]
+        else:
+            ranked = [(match.score_at(x, y, cell), x, y, a) for x, y, a, _ in squares]
+            # a peak's heading is the front; _verify takes the edge from corner 0 to 1
+            ranked += [(sc, x, y, t - math.pi / 2) for x, y, t, sc in self._plane_blobs(
+                match, self.verify_top)]
+            ranked.sort(key=lambda c: -c[0])
         best: tuple[float, float, float, float] | None = None
-        for cx, cy, ang, _ in squares:
+        tried: list[tuple[float, float]] = []
+        for _, cx, cy, ang in ranked:
+            if len(tried) >= self.verify_top:
+                break
+            if any(math.hypot(cx - x, cy - y) < cell for x, y in tried):
+                continue  # a quad and a peak on the same spot: the better-matching one
+            tried.append((cx, cy))
             hit = self._verify(gray, cx, cy, ang)
             if hit is not None and hit[3] >= self.min_score and (best is None
                                                                  or hit[3] > best[3]):

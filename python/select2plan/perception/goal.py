@@ -181,7 +181,8 @@ def goal_candidates(
     ``hidden_fraction`` of its outline is such an edge, a circle is fitted on the floor to the
     rest of the outline (its own rim) instead, and the blob is kept when the rim lies on that
     circle (rms within 8 % of the radius), the circle's radius passes the test above, and the
-    whole blob lies inside it. Largest first.
+    whole blob lies inside it. Pieces of one disc (centres on the floor within half a radius)
+    are one candidate, the largest piece's. Largest first.
     """
     cv2 = cv2_module()
     img = as_bgr_image(image_bgr)
@@ -261,7 +262,14 @@ def goal_candidates(
         out.append((n, GoalCandidate(mom["m10"] / mom["m00"], mom["m01"] / mom["m00"],
                                      math.sqrt(mom["m00"] / math.pi))))
     out.sort(key=lambda t: -t[0])
-    return [g for _, g in out]
+    kept: list[GoalCandidate] = []
+    for _, g in out:  # pieces of one disc cut by something thin in front: one disc
+        if g.floor_xy is not None and any(
+                k.floor_xy is not None and k.floor_radius is not None
+                and math.dist(k.floor_xy, g.floor_xy) < 0.5 * k.floor_radius for k in kept):
+            continue
+        kept.append(g)
+    return kept
 
 
 def detect_red_goal(
