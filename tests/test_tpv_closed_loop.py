@@ -346,3 +346,37 @@ def test_a_run_without_any_plan_is_drawn_and_says_why(tmp_path):
     assert run.to_json()["planner_error"] == run.planner_error
     img = draw_closed_loop(sc, run)
     assert img.shape == (sc.height, 2 * sc.width + 6, 3)
+
+
+# ---- localised from the camera (issue "Finding the robot and the goal") ----------------------
+
+
+def test_localised_loop_bridges_missed_frames_with_the_track():
+    """Seed 2's first pair, driven on the robot the camera sees (ArucoLocator + RobotTrack),
+    not the simulator's pose: on the way the marker is lost in 4 frames in a row (hidden
+    behind furniture); the track carries the pose through them with the commanded twist and
+    the robot reaches the goal. Detection alone (no frame may be missed) loses the robot."""
+    from select2plan.envs import Localise, generate_frames
+
+    f = list(generate_frames(1, 2))[0]
+    sc = generate_scene(2, 0, 0)
+    goal = (f.goal.floor_x, f.goal.floor_y)
+
+    def drive(opt):
+        return run_closed_loop(sc, f.robot.floor, goal, OracleTPVPlanner(
+            sc, params=f.keypoint_params), params=f.keypoint_params, keep_frames=False,
+            localise=opt)
+
+    run = drive(Localise())
+    assert run.reached and not run.collided, run.stop_reason
+    missed = [s for s in run.sightings if not s.found]
+    assert missed and len(missed) < len(run.sightings)
+    assert max(s.error for s in run.sightings) < 0.05  # the track's pose, metres off the truth
+    assert run.to_json()["sightings"][0][:2] == [0, True]
+    alone = drive(Localise(max_missed_frames=0))
+    assert not alone.reached and alone.stop_reason.startswith("lost the robot"), \
+        alone.stop_reason
+    with pytest.raises(ValueError, match="localise.every"):
+        Localise(every=0)
+    with pytest.raises(ValueError, match="localise.locator"):
+        Localise(locator=object())

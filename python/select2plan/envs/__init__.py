@@ -41,6 +41,7 @@ _LAZY = {
     "AI2ThorEnv": "fpv.ai2thor",
     # closed loop (oracle_planner is deprecated: planners.oracles.OracleTPVPlanner)
     "ClosedLoopRun": "tpv.closed_loop",
+    "Localise": "tpv.closed_loop",
     "PlanStep": "tpv.closed_loop",
     "draw_closed_loop": "tpv.closed_loop",
     "oracle_planner": "tpv.closed_loop",

@@ -46,6 +46,7 @@ _LAZY = {
     "generate_scenes": "generate",
     "sample_frame": "generate",
     "ClosedLoopRun": "closed_loop",
+    "Localise": "closed_loop",
     "PlanStep": "closed_loop",
     "draw_closed_loop": "closed_loop",
     "frame_input": "closed_loop",

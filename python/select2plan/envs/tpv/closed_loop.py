@@ -62,6 +62,43 @@ def frame_input(frame: TPVFrame) -> TPVInput:
                     uid=frame.frame_id, floor_homography=frame.image_to_floor)
 
 
+@dataclass(frozen=True)
+class Localise:
+    """Opt-in for :func:`run_closed_loop`: drive on the robot as the camera sees it, not on
+    the simulator's pose. Every ``every`` control steps a frame is rendered at the robot's true
+    pose and ``locator`` (default: :class:`~select2plan.perception.ArucoLocator` with the
+    scene's camera model, marker and floor mask) finds the robot in it; a
+    :class:`~select2plan.perception.track.RobotTrack` (floor metres) filters the detections
+    and, between frames and through missed detections, predicts with the commanded twist. The
+    path tracker steers on the track's pose; after more than ``max_missed_frames`` frames in a
+    row without the robot the track is lost and the run stops. Planning and the judge (goal,
+    collisions) still use the world."""
+
+    every: int = 5
+    max_missed_frames: int = 4
+    locator: Any = None  # locate(image) -> RobotDetection, raising RobotNotFound
+
+    def __post_init__(self) -> None:
+        for name in ("every", "max_missed_frames"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < (1 if name == "every"
+                                                                     else 0):
+                raise ValueError(f"localise.{name}: expected an integer >= "
+                                 f"{1 if name == 'every' else 0}, got {v!r}")
+        if self.locator is not None and not callable(getattr(self.locator, "locate", None)):
+            raise ValueError("localise.locator: expected an object with locate(image)")
+
+
+@dataclass(frozen=True)
+class Sighting:
+    """One camera frame of a localised run: the control step, whether the robot was found,
+    and the floor distance (m) from the track's pose to the true one after the frame."""
+
+    step: int
+    found: bool
+    error: float
+
+
 @dataclass
 class PlanStep:
     """One planning cycle: where it started, the labels chosen and their floor waypoints (plus
@@ -100,6 +137,8 @@ class ClosedLoopRun:
     final_frame: TPVFrame | None = None
     #: the planner's reason for its last empty plan (``Plan.error``), if it gave one
     planner_error: str | None = None
+    #: with ``localise``: every camera frame (found or not, the track's error)
+    sightings: list[Sighting] = field(default_factory=list)
 
     @property
     def time_s(self) -> float:
@@ -119,7 +158,9 @@ class ClosedLoopRun:
                 "time_s": round(self.time_s, 3), "path_length": round(self.path_length, 4),
                 "dt": self.dt, "steps": len(self.poses) - 1,
                 "plans": [p.to_json() for p in self.plans],
-                "poses": np.round(self.poses, 4).tolist()}
+                "poses": np.round(self.poses, 4).tolist(),
+                **({"sightings": [[s.step, s.found, round(s.error, 4)] for s in
+                                  self.sightings]} if self.sightings else {})}
 
 
 def run_closed_loop(
@@ -138,6 +179,7 @@ def run_closed_loop(
     max_wheel_speed: float | None = None,
     keep_frames: bool = True,
     tracker: dict[str, float] | None = None,
+    localise: Localise | None = None,
 ) -> ClosedLoopRun:
     """Drive the robot from ``start`` toward ``goal_floor`` (metres), re-planning with
     ``planner`` every ``replan_after`` tracked points.
@@ -150,7 +192,9 @@ def run_closed_loop(
     ``max_time`` / ``max_plans``. Every planner finishes on the goal: a plan whose last point is
     within one ring spacing of the goal, with a clear straight segment to it (robot radius +
     margin), gets the goal appended as its last waypoint. ``tracker``
-    overrides PathTracker gains (floor metres and seconds).
+    overrides PathTracker gains (floor metres and seconds). ``localise`` (:class:`Localise`)
+    steers on the robot found in the camera's frames instead of the simulator's pose; the run
+    stops with "lost the robot" when the track is lost.
     """
     if replan_after < 1:
         raise ValueError(f"replan_after: must be at least 1, got {replan_after}")
@@ -190,7 +234,11 @@ def run_closed_loop(
     def at_goal() -> bool:
         return math.hypot(body.x - goal[0], body.y - goal[1]) <= tol
 
-    while True:
+    eye = _Eye(scene, goal, localise, dt) if localise is not None else None
+    if eye is not None and not eye.see(0, body.pose, None, run):
+        run.stop_reason = "lost the robot: not found in the first frame"
+
+    while eye is None or not eye.track.lost:
         if at_goal():
             run.reached, run.stop_reason = True, "reached the goal"
             break
@@ -224,7 +272,7 @@ def run_closed_loop(
         tr = PathTracker(wp_floor, **(tracker or {}))
         need = min(replan_after, len(wp_floor))
         while step < max_steps:
-            v, w = tr.step(body.x, body.y, body.theta, dt)
+            v, w = tr.step(*(body.pose if eye is None else eye.pose), dt)
             if tr.done or tr.waypoints_reached >= need or at_goal():
                 break
             body.step(v, w, dt)
@@ -233,12 +281,60 @@ def run_closed_loop(
             if not scene.is_collision_free((body.x, body.y)):
                 run.collided, run.collision_step = True, step
                 break
+            if eye is not None and not eye.see(step, body.pose, (v, w), run):
+                break
         if run.collided:
             run.stop_reason = "collision"
             break
+    if eye is not None and eye.track.lost and not run.stop_reason:
+        run.stop_reason = (f"lost the robot: not seen in {eye.opt.max_missed_frames + 1} "
+                           "frames in a row")
     run.poses = np.asarray(poses, dtype=np.float64)
     run.goal_distance = math.hypot(body.x - goal[0], body.y - goal[1])
     return run
+
+
+class _Eye:
+    """The camera and the track of a localised run (:class:`Localise`)."""
+
+    def __init__(self, scene: TPVScene, goal: tuple[float, float], opt: Localise,
+                 dt: float) -> None:
+        from select2plan.perception import ArucoLocator
+        from select2plan.perception.track import RobotTrack
+
+        self.scene, self.goal, self.opt, self.dt = scene, goal, opt, dt
+        self.locator = opt.locator if opt.locator is not None else ArucoLocator(
+            camera=scene.camera.model(), marker=scene.marker(), floor_mask=scene.floor_mask())
+        # missed counts control steps: the steps between frames, then the frames missed
+        self.track = RobotTrack(max_missed=opt.every * (opt.max_missed_frames + 1) - 1)
+        self.pose = (0.0, 0.0, 0.0)
+
+    def see(self, step: int, true_pose: tuple[float, float, float],
+            twist: tuple[float, float] | None, run: ClosedLoopRun) -> bool:
+        """Advance the track by one control step (a frame every ``every`` steps); False once
+        the robot is lost."""
+        from select2plan.perception import RobotNotFound
+
+        det = None
+        framed = step % self.opt.every == 0
+        if framed:
+            img = self.scene.render(FloorPose(*true_pose), goal_floor=self.goal,
+                                    noise_seed=step).image
+            try:
+                det = self.locator.locate(img)
+            except RobotNotFound:
+                det = None
+        if det is not None and (det.floor_xy is None or det.floor_heading is None):
+            raise ValueError("localise.locator: a detection must carry floor_xy and "
+                             "floor_heading (a locator with the scene's camera model)")
+        st = self.track.update(det, self.dt, twist=twist)
+        if st.lost or st.xy is None or st.heading is None:
+            return False
+        self.pose = (st.xy[0], st.xy[1], st.heading)
+        if framed:
+            run.sightings.append(Sighting(step, det is not None, math.hypot(
+                st.xy[0] - true_pose[0], st.xy[1] - true_pose[1])))
+        return True
 
 
 def _finish_on_goal(scene: TPVScene, frame: TPVFrame, labels: Sequence[int],
@@ -317,5 +413,5 @@ def draw_closed_loop(scene: TPVScene, run: ClosedLoopRun) -> npt.NDArray[np.uint
     return np.hstack([left, np.full((left.shape[0], 6, 3), 255, np.uint8), right])
 
 
-__all__ = ["ClosedLoopRun", "PlanStep", "draw_closed_loop", "frame_input", "oracle_planner",
-           "run_closed_loop"]
+__all__ = ["ClosedLoopRun", "Localise", "PlanStep", "Sighting", "draw_closed_loop",
+           "frame_input", "oracle_planner", "run_closed_loop"]
