@@ -354,7 +354,7 @@ def test_a_run_without_any_plan_is_drawn_and_says_why(tmp_path):
 def test_localised_loop_bridges_missed_frames_with_the_track():
     """Seed 2's first pair, driven on the robot the camera sees (ArucoLocator + RobotTrack),
     not the simulator's pose: on the way the detector misses the marker in 4 frames in a row
-    (steps 130-145); the track carries the pose through them with the commanded twist and the
+    (steps 130-145: the robot passes behind furniture that hides half its marker); the track carries the pose through them with the commanded twist and the
     robot reaches the goal. Detection alone (no frame may be missed) loses the robot."""
     from select2plan.envs import Localise, generate_frames
 
