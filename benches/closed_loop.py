@@ -10,6 +10,7 @@ collisions.
 
     python benches/closed_loop.py                       # seeds 1-10 x 4 frames = 40 pairs
     python benches/closed_loop.py --seeds 1 2 --frames 2
+    python benches/closed_loop.py --planners geometric-fallback   # one planner only
 """
 
 from __future__ import annotations
@@ -44,8 +45,9 @@ class Row:
     stop: str
 
 
-def run_pairs(seeds: list[int], frames: int) -> list[Row]:
-    """Every (seed, frame) pair with both planners."""
+def run_pairs(seeds: list[int], frames: int,
+              names: tuple[str, ...] = tuple(MUST)) -> list[Row]:
+    """Every (seed, frame) pair with the planners named (both by default)."""
     rows: list[Row] = []
     for seed in seeds:
         redraws: list[dict[str, object]] = []
@@ -57,7 +59,7 @@ def run_pairs(seeds: list[int], frames: int) -> list[Row]:
             planners: list[TPVPlannerProtocol] = [
                 OracleTPVPlanner(scene, params=f.keypoint_params),
                 GeometricPlanner(keypoints=f.keypoint_params)]
-            for planner in planners:
+            for planner in (p for p in planners if p.name in names):
                 t0 = time.perf_counter()
                 run = run_closed_loop(scene, f.robot.floor, (f.goal.floor_x, f.goal.floor_y),
                                       planner, params=f.keypoint_params, keep_frames=False)
@@ -78,11 +80,13 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=list(range(1, 11)))
     ap.add_argument("--frames", type=int, default=4, help="start/goal pairs per seed")
+    ap.add_argument("--planners", nargs="+", choices=list(MUST), default=list(MUST),
+                    help="the planners to drive (default: both)")
     args = ap.parse_args(argv)
     print("| seed | frame | planner            | blocked | reached | collided | path m "
           "| sim s  | wall s | plans | stop |")
     print("|---:|---:|---|---|---|---|---:|---:|---:|---:|---|")
-    rows = run_pairs(args.seeds, args.frames)
+    rows = run_pairs(args.seeds, args.frames, tuple(args.planners))
     ok = True
     print()
     print("| planner | pairs | reached | blocked pairs reached | collisions | mean path m "

@@ -15,6 +15,7 @@ from select2plan.envs import (
     oracle_planner,
     run_closed_loop,
 )
+from select2plan.envs.tpv.geometry import points_in_polygon
 from select2plan.keypoints import Keypoints
 from select2plan.planners import (
     GeometricPlanner,
@@ -335,14 +336,70 @@ def test_fallback_does_not_drive_a_robot_along_furniture():
 
 
 def test_a_run_without_any_plan_is_drawn_and_says_why(tmp_path):
-    """Seed 3, pair 0: the fallback finds no safe keypoint from the start; the run keeps the
-    frame it refused and the planner's reason, and its picture shows them (it raised)."""
+    """Seed 3, pair 0: the mask-only fallback finds no safe keypoint from the start; the run
+    keeps the frame it refused and the planner's reason, and its picture shows them (it
+    raised)."""
     f, sc = _seeded_pair(3, 0)
     run = run_closed_loop(sc, f.robot.floor, (f.goal.floor_x, f.goal.floor_y),
-                          GeometricPlanner(keypoints=f.keypoint_params),
+                          GeometricPlanner(keypoints=f.keypoint_params, furniture_band=None),
                           params=f.keypoint_params)
     assert not run.plans and run.stop_reason == "the planner returned no labels"
     assert run.final_frame is not None and run.planner_error
     assert run.to_json()["planner_error"] == run.planner_error
     img = draw_closed_loop(sc, run)
     assert img.shape == (sc.height, 2 * sc.width + 6, 3)
+
+
+def test_unoccluded_floor_frees_shadows_and_never_a_footprint():
+    """The floor the fallback adds from the camera model (floor hidden behind furniture) is
+    never inside a footprint, on every frame of several seeds, and it does add shadowed floor
+    (the mask alone counts it as obstacle)."""
+    from select2plan.planners.tpv import unoccluded_floor
+
+    freed_total = 0
+    for seed in (3, 16, 18, 26):
+        f, sc = _seeded_pair(seed, 0)
+        seen = unoccluded_floor(f.floor_mask, f.camera_model)
+        assert (seen | ~f.floor_mask).all()  # the visible floor stays floor
+        rr, cc = np.nonzero(seen & ~f.floor_mask)
+        freed_total += len(rr)
+        if not len(rr):
+            continue
+        X = f.camera_model.intersect_plane(np.column_stack([cc, rr]).astype(float), 0.0)
+        inside = np.zeros(len(X), bool)
+        for o in sc.obstacles:
+            inside |= points_in_polygon(X[:, :2], o.footprint)
+        assert not inside.any(), f"seed {seed}: {int(inside.sum())} freed pixels on furniture"
+    assert freed_total > 1000
+
+
+def test_unoccluded_floor_rejects_a_bad_band_or_frame():
+    """A band that is not 0 < low <= high, a non-positive step or a mask of another size than
+    the camera's frames is an InputError naming it."""
+    from select2plan.errors import InputError
+    from select2plan.planners.tpv import unoccluded_floor
+
+    f, _ = _seeded_pair(3, 0)
+    with pytest.raises(InputError, match="band"):
+        unoccluded_floor(f.floor_mask, f.camera_model, band=(0.8, 0.3))
+    with pytest.raises(InputError, match="step"):
+        unoccluded_floor(f.floor_mask, f.camera_model, step=0.0)
+    with pytest.raises(InputError, match="floor_mask"):
+        unoccluded_floor(f.floor_mask[:-1], f.camera_model)
+    with pytest.raises(InputError, match="furniture_band"):
+        GeometricPlanner(furniture_band=(0.0, 0.5))
+
+
+def test_fallback_plans_from_behind_furniture_with_the_camera_model():
+    """Seed 11, pair 0: the mask counts the floor behind furniture as obstacle and the
+    mask-only fallback stops short; with the frame's camera model it reaches the goal, without
+    a collision."""
+    f, sc = _seeded_pair(11, 0)
+    goal = (f.goal.floor_x, f.goal.floor_y)
+    old = run_closed_loop(sc, f.robot.floor, goal,
+                          GeometricPlanner(keypoints=f.keypoint_params, furniture_band=None),
+                          params=f.keypoint_params, keep_frames=False)
+    new = run_closed_loop(sc, f.robot.floor, goal, GeometricPlanner(keypoints=f.keypoint_params),
+                          params=f.keypoint_params, keep_frames=False)
+    assert not old.reached
+    assert new.reached and not new.collided, new.stop_reason

@@ -153,7 +153,8 @@ def run(out: Path, *, vlm: VLMConfig | None = None, retrieval: RetrievalConfig |
         goal = (frame.goal.x, frame.goal.y, frame.goal.radius)
         inp = TPVInput(image=frame.image, robot_xy=(frame.robot.x, frame.robot.y), goal=goal,
                        floor_mask=frame.floor_mask, room=frame.room,
-                       floor_homography=frame.image_to_floor)
+                       floor_homography=frame.image_to_floor,
+                       camera_model=frame.camera_model)
         first: Plan = planner.plan(inp, keypoints=frame.keypoints)
         ann = annotate_tpv(frame.image, frame.keypoints, goal=goal).image.copy()
         if first.labels:

@@ -99,7 +99,8 @@ def frame_input(dataset: Any, rec: Any) -> Any:
                     goal=(rec.goal.x, rec.goal.y, rec.goal.radius),
                     floor_mask=dataset.floor_mask(rec), room=rec.room,
                     episode=rec.episode or f"{name}/{rec.id}",
-                    uid=f"tpv-dataset:{name}/{rec.id}", floor_homography=rec.homography)
+                    uid=f"tpv-dataset:{name}/{rec.id}", floor_homography=rec.homography,
+                    camera_model=rec.camera_model)
 
 
 def _fmt(v: list[int]) -> str:

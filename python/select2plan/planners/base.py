@@ -20,6 +20,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 import numpy.typing as npt
 
+from select2plan.camera_model import CameraModel
 from select2plan.envs.fpv.base import Observation
 from select2plan.keypoints import Keypoints
 from select2plan.memory.episodic import EpisodicMemory
@@ -31,7 +32,9 @@ class TPVInput:
     """One frame to plan for: BGR image, robot pixel (x, y), goal (x, y, radius) in pixels,
     floor mask (True = floor). ``room`` / ``episode`` / ``uid`` feed the retrieval scenarios;
     ``floor_homography`` (3x3 image pixel -> floor plane, when known) lets geometric planners
-    measure clearance and cost-to-go in floor units."""
+    measure clearance and cost-to-go in floor units; ``camera_model`` (the frame's camera, when
+    known: synthetic frames, dataset v3 records) lets the geometric fallback tell floor hidden
+    behind furniture from furniture (None: the mask alone)."""
 
     image: npt.NDArray[np.uint8]
     robot_xy: tuple[float, float]
@@ -41,6 +44,7 @@ class TPVInput:
     episode: str | None = None
     uid: str | None = None
     floor_homography: npt.NDArray[np.float64] | None = None
+    camera_model: CameraModel | None = None
 
 
 @dataclass

@@ -17,6 +17,7 @@ import numpy as np
 import numpy.typing as npt
 
 from select2plan._deps import cv2_module
+from select2plan.errors import InputError
 from select2plan.keypoints import (
     ChainChoice,
     KeypointParams,
@@ -31,6 +32,7 @@ from select2plan.prompts.tpv import PromptTemplates
 from select2plan.vlm.base import VLMClient, VLMError
 
 if TYPE_CHECKING:
+    from select2plan.camera_model import CameraModel
     from select2plan.memory.retriever import Retriever
 
 KeypointSettings = KeypointParams
@@ -39,7 +41,61 @@ KeypointSettings = KeypointParams
 clearance). Note ``ring_spacing`` has no default there (it had one here)."""
 
 __all__ = ["GeometricPlanner", "KeypointSettings", "Plan", "TPVInput", "TPVPlanner",
-           "transcript_json"]
+           "transcript_json", "unoccluded_floor"]
+
+#: The geometric fallback's assumption about furniture (metres): above every point of a
+#: footprint there is solid matter somewhere between these heights (a box from the floor up, a
+#: table top, a chair seat), at least ``2 * FURNITURE_STEP`` thick.
+FURNITURE_BAND = (0.3, 0.8)
+#: The height step the band is tested at (metres).
+FURNITURE_STEP = 0.02
+
+
+def unoccluded_floor(floor_mask: npt.ArrayLike, camera: CameraModel, *,
+                     band: tuple[float, float] = FURNITURE_BAND,
+                     step: float = FURNITURE_STEP) -> npt.NDArray[np.bool_]:
+    """The floor mask plus the floor hidden behind furniture that can be no footprint
+    (bool [H, W]).
+
+    A non-floor pixel shows either a footprint or floor hidden by something nearer (an
+    occlusion shadow). If its floor point X were a footprint, the solid matter above X, at some
+    height z in ``band``, would be seen at the pixel of (X, z) or hidden there by something
+    nearer: that pixel would not be floor. So where the pixels of (X, z) are visible floor for
+    every z in ``band`` (every ``step``), X is floor hidden by an occluder, not furniture. The
+    floor is eroded by one pixel for the look-up (rounding is taken against the robot), and a
+    point whose pixel leaves the frame stays non-floor. Exact in the synthetic world; elsewhere
+    as good as the band assumption and the mask.
+    """
+    cv2 = cv2_module()
+    mask = np.asarray(floor_mask) != 0
+    lo, hi = (float(v) for v in band)
+    if not (0 < lo <= hi and np.isfinite(hi)):
+        raise InputError(f"band: expected 0 < low <= high (metres), got {band}")
+    if not (np.isfinite(step) and step > 0):
+        raise InputError(f"step: must be > 0 metres, got {step}")
+    h, w = mask.shape
+    camera.check_size(w, h, "floor_mask")
+    look = cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8),
+                     borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
+    rr, cc = np.nonzero(~mask)
+    X = camera.intersect_plane(np.column_stack([cc, rr]).astype(np.float64), 0.0)
+    idx = np.flatnonzero(np.isfinite(X[:, 0]))  # rays that meet the floor in front
+    n_z = int(np.floor((hi - lo) / step + 1e-9)) + 1
+    for z in np.append(lo + step * np.arange(n_z), hi):
+        if not len(idx):
+            break
+        P = X[idx].copy()
+        P[:, 2] = z
+        uv, depth = camera.project(P)
+        c = np.floor(uv[:, 0] + 0.5)
+        r = np.floor(uv[:, 1] + 0.5)
+        inside = (depth > 0) & (c >= 0) & (c < w) & (r >= 0) & (r < h)
+        seen_floor = np.zeros(len(idx), bool)
+        seen_floor[inside] = look[r[inside].astype(int), c[inside].astype(int)]
+        idx = idx[seen_floor]
+    out = mask.copy()
+    out[rr[idx], cc[idx]] = True
+    return out
 
 
 def _keypoints_of(settings: KeypointParams, inp: TPVInput) -> Keypoints:
@@ -49,9 +105,9 @@ def _keypoints_of(settings: KeypointParams, inp: TPVInput) -> Keypoints:
 
 class GeometricPlanner:
     """The geometric fallback: the safe keypoint chain that minimises path length + geodesic
-    cost-to-go to the goal from its end, from the floor mask alone. A non-VLM baseline (and the
-    zero-model reference), not Select2Plan: it knows only the mask, so obstacles the mask misses
-    are invisible to it.
+    cost-to-go to the goal from its end, from the floor mask (and, when the frame has one, its
+    camera model). A non-VLM baseline (and the zero-model reference), not Select2Plan:
+    obstacles the mask misses are invisible to it.
 
     With the frame's image -> floor homography (``TPVInput.floor_homography``) clearance is in
     floor units: a keypoint is dangerous when its floor distance to non-floor is below
@@ -60,27 +116,46 @@ class GeometricPlanner:
     along it, and the cost-to-go (``select2plan.geodesic_distance``, computed once per frame)
     keeps it too. Without one the same tests use ``danger_px`` pixels. Where no chain gets
     nearer the goal, the search is tried again at each of ``fallback_ratios`` of that clearance
-    (0.8 of 0.25 m is the synthetic robot's radius): the mask over-states furniture, whose
-    occluded floor it counts as obstacle, so a pinched passage is often wide enough. The chain
-    search is
-    the one the synthetic ground truth uses (:func:`select2plan.keypoints.best_chain`).
+    (0.8 of 0.25 m is the synthetic robot's radius). The chain search is the one the synthetic
+    ground truth uses (:func:`select2plan.keypoints.best_chain`).
+
+    The mask counts floor hidden behind furniture (occlusion shadows) as obstacle. With the
+    frame's camera model (``TPVInput.camera_model``) and ``furniture_band`` (default
+    :data:`FURNITURE_BAND`, 0.3-0.8 m) the tests see that hidden floor as floor wherever it
+    cannot be a footprint (:func:`unoccluded_floor`). What this assumes: above every point of a
+    footprint there is solid matter (at least 4 cm thick) somewhere between the band's heights,
+    and the mask's floor is floor. ``furniture_band=None``, or a frame without a camera model,
+    keeps the mask-only behaviour.
     """
 
     name = "geometric-fallback"
 
     def __init__(self, *, keypoints: KeypointParams | None = None, danger_px: float = 14.0,
                  clearance_m: float = 0.25, fallback_ratios: tuple[float, ...] = (0.8,),
-                 neighbour: float = 2.5, horizon: int = 4) -> None:
+                 neighbour: float = 2.5, horizon: int = 4,
+                 furniture_band: tuple[float, float] | None = FURNITURE_BAND) -> None:
         if not (danger_px >= 0 and clearance_m >= 0 and all(0 < r <= 1 for r in fallback_ratios)
                 and neighbour > 0 and horizon >= 1):
             raise ValueError("danger_px >= 0, clearance_m >= 0, fallback_ratios in (0, 1], "
                              "neighbour > 0 and horizon >= 1 are required")
+        if furniture_band is not None and not (0 < furniture_band[0] <= furniture_band[1]):
+            raise InputError(f"furniture_band: expected 0 < low <= high (metres) or None, got "
+                             f"{furniture_band}")
         self.settings = keypoints or KeypointParams.default()
         self.danger_px = danger_px
         self.clearance_m = clearance_m
         self.fallback_ratios = tuple(float(r) for r in fallback_ratios)
         self.neighbour = neighbour
         self.horizon = horizon
+        self.furniture_band = furniture_band
+
+    def obstacle_view(self, inp: TPVInput) -> npt.NDArray[np.bool_]:
+        """The floor the clearance tests see: with the frame's camera model (and a
+        ``furniture_band``), the mask plus the floor hidden behind furniture that cannot be a
+        footprint (:func:`unoccluded_floor`); the mask alone otherwise."""
+        if inp.camera_model is None or self.furniture_band is None:
+            return np.asarray(inp.floor_mask) != 0
+        return unoccluded_floor(inp.floor_mask, inp.camera_model, band=self.furniture_band)
 
     def plan(self, inp: TPVInput, keypoints: Keypoints | None = None) -> Plan:
         """The safe keypoint chain toward the goal by cost-to-go (an error when none gets
@@ -88,7 +163,8 @@ class GeometricPlanner:
         t0 = time.perf_counter()
         kp = keypoints if keypoints is not None else _keypoints_of(self.settings, inp)
         H = inp.floor_homography
-        clear_at = _clearance_probe(inp.floor_mask, H)
+        seen = self.obstacle_view(inp)
+        clear_at = _clearance_probe(seen, H)
         full = self.clearance_m if H is not None else self.danger_px
         unit = "m" if H is not None else "px"
         pts = np.vstack([np.asarray(inp.robot_xy, np.float64)[None],
@@ -111,7 +187,7 @@ class GeometricPlanner:
         # the mask over-states obstacles (occlusion makes furniture look bigger): where nothing
         # gets nearer at the full clearance, try the smaller ones
         for clear in dict.fromkeys((full, *(full * r for r in self.fallback_ratios))):
-            choice, reached = self._search(inp, pts, layout, floor_pts, clear_at, kp_clear,
+            choice, reached = self._search(seen, pts, layout, floor_pts, clear_at, kp_clear,
                                            clear, goal, goal_floor, H, spacing)
             used = clear
             if choice.end is not None:
@@ -127,7 +203,7 @@ class GeometricPlanner:
                     explanation=expl, planner=self.name, keypoints=kp,
                     latency_s=time.perf_counter() - t0, error=error)
 
-    def _search(self, inp: TPVInput, pts: npt.NDArray[np.float64],
+    def _search(self, seen: npt.NDArray[np.bool_], pts: npt.NDArray[np.float64],
                 layout: npt.NDArray[np.float64], floor_pts: npt.NDArray[np.float64],
                 clear_at: Callable[[npt.NDArray[np.float64]], npt.NDArray[np.float64]],
                 kp_clear: npt.NDArray[np.float64], clear: float, goal: tuple[float, float],
@@ -174,7 +250,7 @@ class GeometricPlanner:
         # the mask may pinch a passage the robot fits through: when no reachable keypoint sees
         # the goal at this clearance, the cost-to-go asks with less
         for ctg_clear in (clear, clear / 2, 0.0):
-            field = cost_to_go(inp.floor_mask, goal, clearance=ctg_clear, floor_homography=H)
+            field = cost_to_go(seen, goal, clearance=ctg_clear, floor_homography=H)
             if field is None:
                 break
             cost = sample_field(field, pts)

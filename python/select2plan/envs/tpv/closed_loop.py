@@ -53,13 +53,15 @@ def oracle_planner(horizon: int = 4) -> Callable[[TPVFrame], Sequence[int]]:
 
 
 def frame_input(frame: TPVFrame) -> TPVInput:
-    """What a planner sees of a synthetic frame: image, robot and goal pixels, floor mask."""
+    """What a planner sees of a synthetic frame: image, robot and goal pixels, floor mask,
+    homography and camera model."""
     if frame.goal is None:
         raise ValueError("frame: has no goal to plan for")
     return TPVInput(image=frame.image, robot_xy=(frame.robot.x, frame.robot.y),
                     goal=(frame.goal.x, frame.goal.y, frame.goal.radius),
                     floor_mask=frame.floor_mask, room=frame.room, episode=frame.episode,
-                    uid=frame.frame_id, floor_homography=frame.image_to_floor)
+                    uid=frame.frame_id, floor_homography=frame.image_to_floor,
+                    camera_model=frame.camera_model)
 
 
 @dataclass
