@@ -403,3 +403,25 @@ def test_fallback_plans_from_behind_furniture_with_the_camera_model():
                           params=f.keypoint_params, keep_frames=False)
     assert not old.reached
     assert new.reached and not new.collided, new.stop_reason
+
+
+def test_fallback_without_a_camera_model_sees_the_mask_alone():
+    """A frame without a camera model (or ``furniture_band=None``) keeps the mask-only
+    behaviour; with the model the fallback sees more floor than the mask, never less."""
+    import dataclasses
+
+    from select2plan.envs.tpv.closed_loop import frame_input
+
+    f, _ = _seeded_pair(18, 2)
+    inp = frame_input(f)
+    assert inp.camera_model is f.camera_model is not None
+    bare = dataclasses.replace(inp, camera_model=None)
+    p = GeometricPlanner(keypoints=f.keypoint_params)
+    assert np.array_equal(p.obstacle_view(bare), f.floor_mask)
+    off = GeometricPlanner(keypoints=f.keypoint_params, furniture_band=None)
+    assert np.array_equal(off.obstacle_view(inp), f.floor_mask)
+    seen = p.obstacle_view(inp)
+    assert (seen | ~f.floor_mask).all() and seen.sum() > f.floor_mask.sum()
+    a = p.plan(bare, keypoints=f.keypoints)
+    b = off.plan(inp, keypoints=f.keypoints)
+    assert a.labels == b.labels and a.error == b.error
