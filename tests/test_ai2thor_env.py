@@ -619,6 +619,67 @@ def test_eval_fpv_on_ai2thor_runs_20_episodes_per_scene_type(unity: FakeUnity, t
     assert init["snapToGrid"] is False and init["rotateStepDegrees"] == 30
 
 
+def test_eval_fpv_with_two_workers_gives_each_its_own_controller(tmp_path, run_cli,
+                                                                monkeypatch) -> None:
+    """`eval fpv --env ai2thor --workers 2`: two real Controllers (each on its own fake Unity),
+    each driven by one worker thread, every episode run once, and the same per-episode
+    outcome, SR and SPL as the sequential run."""
+    import threading
+
+    fakes: list[FakeUnity] = []
+    real_start = FifoServer.start
+
+    def start(self: FifoServer) -> None:  # one Unity per Controller, as the real build is
+        real_start(self)
+        fakes.append(FakeUnity())
+        fakes[-1].attach(self.server_pipe_path, self.client_pipe_path)
+
+    def no_download(*args: Any, **kwargs: Any) -> None:
+        raise AssertionError("the test tried to find or download a Unity build")
+
+    monkeypatch.setattr(FifoServer, "start", start)
+    monkeypatch.setattr(ai2thor.controller.Controller, "find_build", no_download)
+    monkeypatch.setattr(ai2thor.build.Build, "download", no_download)
+    real = ai2thor.controller.Controller
+    users: dict[int, set[int]] = {}  # controller -> the threads that stepped it
+    met = threading.Barrier(2, timeout=60)  # both workers have begun before either goes on
+
+    class Editor(real):  # the Unity "editor" mode: no download, a fake on the pipes
+        def __init__(self, **kw: Any) -> None:
+            super().__init__(**{**kw, **CTRL_KW, "width": W, "height": H})
+
+        def step(self, action: Any = None, **kw: Any) -> Any:
+            me = threading.get_ident()
+            if me != threading.main_thread().ident:
+                if not any(me in u for u in users.values()):
+                    users.setdefault(id(self), set()).add(me)
+                    met.wait()
+                users.setdefault(id(self), set()).add(me)
+            return super().step(action, **kw)
+
+    monkeypatch.setattr(ai2thor.controller, "Controller", Editor)
+    common = ("eval", "fpv", "--env", "ai2thor", "--platform", "Linux64", "--episodes", "3",
+              "--scene-types", "kitchen,bedroom", "--vlm", "oracle")
+    par = run_cli(*common, "--workers", "2", "--out", str(tmp_path / "par"))
+    assert par.code == 0, par.err
+    assert "2 workers (threads" in par.err
+    assert len(fakes) == 2 and all(f.sent("Initialize") for f in fakes)
+    assert len(users) == 2 and all(len(u) == 1 for u in users.values())
+    assert len(set.union(*users.values())) == 2  # two threads, one Controller each
+    fakes.clear()
+    seq = run_cli(*common, "--out", str(tmp_path / "seq"))
+    assert seq.code == 0, seq.err
+    assert len(fakes) == 1
+    a, b = (json.loads((tmp_path / d / "summary.json").read_text()) for d in ("par", "seq"))
+    assert a["episodes"] == b["episodes"] == 6 and (a["sr"], a["spl"]) == (b["sr"], b["spl"])
+    assert a["sr"] > 0 and a["env_errors"] == 0
+    cols = ("episode", "scene", "target", "success", "steps", "path_length",
+            "shortest_path_length", "spl")
+    rows = [[{c: r[c] for c in cols} for r in csv.DictReader(open(tmp_path / d / "episodes.csv"))]
+            for d in ("par", "seq")]
+    assert rows[0] == rows[1]
+
+
 # ---- packaging ---------------------------------------------------------------------------
 
 

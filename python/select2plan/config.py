@@ -211,7 +211,8 @@ class FPVEvalSettings:
     ``scene_types`` (the paper: 300 per type), novel (test) objects and scenes by default (the
     paper's split), at most ``max_steps`` commands per episode; ``visibility_distance`` is
     AI2-THOR's (metres, 1.5 its default, 1.0 the ObjectNav challenges'); ``platform`` the
-    AI2-THOR rendering platform (``None``: ai2thor picks)."""
+    AI2-THOR rendering platform (``None``: ai2thor picks); ``workers`` environments run
+    episodes side by side (1: one after another)."""
 
     env: Literal["offline", "ai2thor"] = "offline"
     episodes: int = 20
@@ -223,6 +224,7 @@ class FPVEvalSettings:
     strict: bool = False
     visibility_distance: float = 1.5
     platform: str | None = "CloudRendering"
+    workers: int = 1
 
     def __post_init__(self) -> None:
         if not self.visibility_distance > 0:
@@ -231,7 +233,7 @@ class FPVEvalSettings:
         if bad or not self.scene_types:
             raise InputError(f"scene_types: {bad or list(self.scene_types)} not in "
                              f"{', '.join(SCENE_TYPES)}")
-        for name in ("episodes", "max_steps"):
+        for name in ("episodes", "max_steps", "workers"):
             if getattr(self, name) < 1:
                 raise InputError(f"{name}: must be at least 1, got {getattr(self, name)}")
 

@@ -9,6 +9,7 @@ configuration types.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
 
@@ -24,6 +25,7 @@ from select2plan.errors import InputError, ServiceError
 if TYPE_CHECKING:
     from select2plan.envs.fpv import CommandSet, FPVEnvironment
     from select2plan.envs.tpv.scene import TPVScene
+    from select2plan.eval.fpv import FPVWorker
     from select2plan.keypoints import KeypointParams
     from select2plan.memory import Retriever
     from select2plan.planners import GeometricPlanner, TPVPlanner
@@ -187,6 +189,67 @@ def make_fpv_env(kind: str = "offline", *, seed: int = 0, visibility_distance: f
     raise InputError(f"env: must be 'offline' or 'ai2thor', got {kind!r}")
 
 
+@dataclass(frozen=True)
+class FPVWorkerSpec:
+    """What an ``eval fpv --workers N`` worker builds for itself: its own environment (an
+    offline environment, an AI2-THOR adapter with its own Controller), retriever and policy,
+    exactly as the sequential run builds them. Picklable, so a worker process calls it."""
+
+    env: str
+    seed: int
+    visibility_distance: float
+    platform: str | None
+    vlm: VLMConfig
+    retrieval: RetrievalConfig
+    commands: CommandSet
+    max_steps: int
+
+    def __post_init__(self) -> None:
+        if self.retrieval.memory and self.vlm.kind != "oracle":
+            from select2plan.memory.retriever import parse_memory_spec
+
+            ms = parse_memory_spec(self.retrieval.memory)
+            if ms.kind == "qdrant" and not ms.is_server and ms.location != ":memory:":
+                raise InputError(f"memory {self.retrieval.memory!r}: a local Qdrant folder "
+                                 "opens in one client at a time, so workers cannot share it; "
+                                 "use a Qdrant server, a memory folder, or one worker")
+
+    @property
+    def parallel(self) -> Literal["process", "thread"]:
+        """Offline: processes (its raycaster is Python, one process per core); AI2-THOR:
+        threads, one Controller each (the simulation runs in that Controller's Unity process;
+        the Python side waits on it and on the VLM)."""
+        return "process" if self.env == "offline" else "thread"
+
+    def __call__(self, index: int) -> FPVWorker:
+        """Worker ``index``'s environment and policy (``index`` only names it)."""
+        from select2plan.eval.fpv import FPVWorker
+
+        env = make_fpv_env(self.env, seed=self.seed,
+                           visibility_distance=self.visibility_distance,
+                           platform=self.platform)
+        retriever = None
+        try:
+            if self.vlm.kind != "oracle":
+                retriever = make_retriever(self.retrieval)
+            planner = make_fpv_policy(self.vlm, env, self.commands, retriever,
+                                      max_steps=self.max_steps)
+        except BaseException:
+            env.close()
+            if retriever is not None:
+                retriever.close()
+            raise
+
+        def close() -> None:
+            try:
+                env.close()
+            finally:
+                if retriever is not None:
+                    retriever.close()
+
+        return FPVWorker(env, planner, close)
+
+
 def load_commands(path: str | None) -> CommandSet:
     """The FPV command vocabulary: the default, or a CommandSet JSON file (OSError naming a
     file that cannot be read, InputError for malformed content)."""
@@ -198,6 +261,7 @@ def load_commands(path: str | None) -> CommandSet:
 
 
 __all__ = [
+    "FPVWorkerSpec",
     "FailFastClient",
     "building_embedder_spec",
     "VLMServiceFailure",

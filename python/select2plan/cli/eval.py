@@ -163,6 +163,7 @@ def eval_fpv(args: argparse.Namespace) -> int:
         settings = FPVEvalSettings(env=args.env, episodes=args.episodes, seed=args.seed,
                                    scene_types=types, objects=args.objects, scenes=args.scenes,
                                    max_steps=args.max_steps, strict=args.strict,
+                                   workers=args.workers,
                                    visibility_distance=args.visibility_distance,
                                    platform=None if args.platform == "auto" else args.platform)
     except ValueError as e:
@@ -217,8 +218,19 @@ def eval_fpv(args: argparse.Namespace) -> int:
         if retriever is not None:
             config.update({"memory_hash": retriever.content_hash(), "k": retrieval.k,
                            "lambda_": retrieval.lambda_})
+        parallel: dict[str, Any] = {}
+        if settings.workers > 1:
+            from select2plan.factory import FPVWorkerSpec
+
+            spec = FPVWorkerSpec(settings.env, settings.seed, settings.visibility_distance,
+                                 settings.platform, vlm, retrieval, commands, settings.max_steps)
+            parallel = {"workers": settings.workers, "make_worker": spec,
+                        "parallel": spec.parallel}
+            kind = "processes" if spec.parallel == "process" else "threads"
+            say(f"{settings.workers} workers ({kind}, one environment each)")
         ev = FPVEvaluation(env, planner, commands, episodes, args.out, config,
-                           max_steps=settings.max_steps, progress=progress("eval fpv"))
+                           max_steps=settings.max_steps, progress=progress("eval fpv"),
+                           **parallel)
         summary = ev.run()
     finally:
         if env is not None:
@@ -322,6 +334,10 @@ def add_parsers(sub: Any) -> None:
     ef.add_argument("--commands", help="CommandSet JSON (command -> actions)")
     ef.add_argument("--max-steps", type=positive_int, default=_FPV.max_steps,
                     help=f"commands per episode (default: {_FPV.max_steps})")
+    ef.add_argument("--workers", type=positive_int, default=_FPV.workers,
+                    help="environments running episodes side by side (offline: one process "
+                    "each; AI2-THOR: one Controller each); the results are written in episode "
+                    f"order and a run resumes with any number (default: {_FPV.workers})")
     _add_strict(ef, "episode")
     _add_dry_run(ef)
     add_cache_options(ef)

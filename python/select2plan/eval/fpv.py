@@ -11,6 +11,17 @@ fails in the environment is an error row (``env_error``; it counts as a failure)
 goes on.
 SPL as AI2-THOR's ``compute_spl``: ``mean_i S_i * L_i / max(P_i, L_i)`` with ``L_i`` the
 shortest path length and ``P_i`` the length actually walked.
+
+Workers (``eval fpv --workers N``): N environments run episodes side by side, each with its own
+environment and policy built by a worker factory (:class:`FPVWorker`): processes for the offline
+environment (its raycaster is Python, so one process per core), threads for AI2-THOR (one
+Controller each; the simulation runs in that Controller's Unity process). The parent is the one
+writer of the run folder: it hands out episodes in order and appends the rows in episode order,
+holding a row that finished early until the ones before it are written, so ``results.jsonl`` is
+at every moment what the sequential run would have written (a prefix of the episode list), a
+killed run resumes as a sequential one does, and the outputs equal the sequential run's
+wherever the episodes do not depend on time (the oracle). A row held back when the run is
+killed is not recorded (at most ``2 N - 1`` of them; its episode runs again on resume).
 """
 
 from __future__ import annotations
@@ -19,14 +30,19 @@ import csv
 import io
 import json
 import math
+import multiprocessing
+import pickle
+import signal
+import threading
+import traceback
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from select2plan._deps import cv2_module
 from select2plan.envs.fpv.base import EpisodeSpec, FPVEnvironment
-from select2plan.errors import Select2PlanError
+from select2plan.errors import InputError, Select2PlanError
 from select2plan.eval import report
 from select2plan.eval.comparison import fpv_table
 from select2plan.eval.metrics import spl_of, sr_spl
@@ -185,37 +201,47 @@ def run_episode(env: FPVEnvironment, planner: Any, spec: EpisodeSpec, commands: 
     return res
 
 
-class FPVEvaluation:
-    """Run episodes into a run folder (:mod:`select2plan.eval.runfolder`: locked, atomic
-    manifest, resumable with one line per finished episode)."""
+# ---- workers ----------------------------------------------------------------------------------
 
-    def __init__(self, env: FPVEnvironment, planner: Any, commands: Any,
-                 episodes: Sequence[EpisodeSpec], out: str | Path, config: dict[str, Any], *,
-                 max_steps: int = 25, grid_size: float = 0.25,
-                 progress: Callable[[int, int], None] | None = None) -> None:
-        import select2plan
+Parallel = Literal["process", "thread"]
 
-        self.env, self.planner, self.commands = env, planner, commands
-        self.episodes = list(episodes)
-        self.out = Path(out)
-        self.config = dict(config)
-        self.max_steps, self.grid_size, self.progress = max_steps, grid_size, progress
-        self.folder: RunFolder[str] = RunFolder(
-            self.out, {**self.config, "max_steps": max_steps},
-            key=lambda r: str(r["episode"]),
-            extra={"package_version": select2plan.__version__, "git_commit": git_commit(),
-                   "episodes": [e.episode_id for e in self.episodes]})
-        self.run_id = self.folder.run_id
 
-    @property
-    def hfov(self) -> float:
-        """The environment's horizontal field of view in degrees, for the compass (AI2-THOR's
-        ``fieldOfView`` is vertical: the adapter converts it)."""
-        from select2plan.envs.fpv.base import horizontal_fov_of
+class WorkerError(Select2PlanError, RuntimeError):
+    """An FPV worker process died (a crash, a kill) or what it raised cannot travel to the
+    parent; the rows written so far stay valid and a re-run resumes."""
 
-        return horizontal_fov_of(self.env)
 
-    def _frames(self, episode: str) -> Callable[[int, Any, Any], str | None]:
+def _nothing() -> None:
+    return None
+
+
+@dataclass
+class FPVWorker:
+    """One worker's environment and policy (its own simulator: an offline environment, an
+    AI2-THOR Controller) and what releases them when the worker ends."""
+
+    env: FPVEnvironment
+    planner: Any
+    close: Callable[[], None] = _nothing
+
+
+WorkerFactory = Callable[[int], FPVWorker]
+"""Builds worker ``i``'s :class:`FPVWorker`. For ``parallel="process"`` it must be picklable
+(a module-level function, a dataclass such as :class:`select2plan.factory.FPVWorkerSpec`): each
+worker process calls it for itself."""
+
+
+@dataclass(frozen=True)
+class FrameWriter:
+    """Writes the annotated frame of each step to ``frames/<episode>/<step>.jpg`` under
+    ``out`` (overlay and compass); picklable, so a worker process writes its own episodes'."""
+
+    out: Path
+    commands: Any
+    hfov: float
+
+    def sink(self, episode: str) -> Callable[[int, Any, Any], str | None]:
+        """The ``frame_sink`` of :func:`run_episode` for one episode."""
         cv2 = cv2_module()
 
         from select2plan.annotate.fpv import annotate_fpv
@@ -232,21 +258,305 @@ class FPVEvaluation:
 
         return sink
 
+
+@dataclass(frozen=True)
+class EpisodeJob:
+    """What every episode of a run shares (sent once to each worker)."""
+
+    commands: Any
+    frames: FrameWriter
+    max_steps: int
+    grid_size: float
+
+    def run(self, worker: FPVWorker, spec: EpisodeSpec) -> Row:
+        """One episode on ``worker``: its row, as the sequential loop records it."""
+        return run_episode(worker.env, worker.planner, spec, self.commands,
+                           max_steps=self.max_steps, grid_size=self.grid_size,
+                           frame_sink=self.frames.sink(spec.episode_id)).row()
+
+
+def _portable(e: BaseException, where: str) -> BaseException:
+    """``e`` with the worker's traceback as a note, or, when it cannot be pickled (it travels
+    to the parent through a pipe), a :class:`WorkerError` that says what it was."""
+    e.add_note(f"in {where}:\n{''.join(traceback.format_exception(e)).rstrip()}")
+    try:
+        pickle.loads(pickle.dumps(e))
+    except Exception:
+        return WorkerError(f"{where}: {type(e).__name__}: {e}")
+    return e
+
+
+def _serve(index: int, worker: FPVWorker | WorkerFactory, job: EpisodeJob, conn: Any) -> None:
+    """A worker's loop on its pipe to the parent: say ``("ready", -1, None)`` (or
+    ``("failed", -1, error)``), then for each ``(position, episode)`` received answer
+    ``("row", position, row)`` or ``("failed", position, error)`` and stop; ``None`` or a
+    closed pipe (the parent is gone) ends it. Each message is written before the next step,
+    so a worker that crashes loses nothing it said. ``worker`` is a factory in a worker
+    process (built and closed here, SIGINT ignored: the parent handles it) or, in a thread,
+    a worker the parent built and closes."""
+    in_process = not isinstance(worker, FPVWorker)
+    if in_process:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    where = f"FPV worker {index}"
+    try:
+        try:
+            w = worker if isinstance(worker, FPVWorker) else worker(index)
+        except BaseException as e:
+            conn.send(("failed", -1, _portable(e, where)))
+            return
+        try:
+            conn.send(("ready", -1, None))
+            while (item := conn.recv()) is not None:
+                pos, spec = item
+                try:
+                    row = job.run(w, spec)
+                except BaseException as e:
+                    conn.send(("failed", pos, _portable(e, f"{where}, episode "
+                                                         f"{spec.episode_id}")))
+                    return
+                conn.send(("row", pos, row))
+        finally:
+            if w is not worker:
+                try:
+                    w.close()
+                except Exception:  # a worker that cannot release its simulator still ends
+                    pass
+    except (EOFError, OSError):  # the parent closed the pipe or is gone
+        return
+    finally:
+        conn.close()
+
+
+class _Pool:
+    """N workers (processes or threads), each on its own pipe to the parent."""
+
+    def __init__(self, n: int, parallel: Parallel, make_worker: WorkerFactory,
+                 job: EpisodeJob, first: FPVWorker | None) -> None:
+        self.built: list[FPVWorker] = []  # thread workers the parent built (and closes)
+        self.procs: list[Any] = []
+        self.threads: list[threading.Thread] = []
+        self.conns: list[Any] = []
+        ctx = multiprocessing.get_context("spawn")  # no fork of a process with threads
+        try:
+            for i in range(n):
+                here, there = ctx.Pipe()
+                self.conns.append(here)
+                if parallel == "process":
+                    p = ctx.Process(target=_serve, name=f"select2plan-fpv-worker-{i}",
+                                    args=(i, make_worker, job, there), daemon=True)
+                    with _sigint_ignored():  # inherited: a Ctrl-C reaches the parent only
+                        p.start()
+                    self.procs.append(p)
+                    there.close()
+                    continue
+                w = first if i == 0 and first is not None else make_worker(i)
+                if w is not first:
+                    self.built.append(w)
+                t = threading.Thread(target=_serve, name=f"select2plan-fpv-worker-{i}",
+                                     args=(i, w, job, there), daemon=True)
+                t.start()
+                self.threads.append(t)
+        except BaseException:
+            self.close(graceful=False)
+            raise
+
+    def exit_code(self, i: int) -> int | None:
+        """Worker ``i``'s exit code (processes; None for a thread or one still running)."""
+        if i >= len(self.procs):
+            return None
+        self.procs[i].join(timeout=5)
+        return self.procs[i].exitcode
+
+    def close(self, *, graceful: bool) -> None:
+        """End the workers: ``graceful`` asks each to stop and waits; otherwise processes are
+        terminated and threads abandoned (daemons, their pipes closed). The simulators of
+        the thread workers the parent built are closed in both cases."""
+        for c in self.conns:
+            try:
+                if graceful:
+                    c.send(None)
+            except OSError:
+                pass
+        for t in self.threads:
+            t.join(timeout=60 if graceful else 0)
+        for p in self.procs:
+            if graceful:
+                p.join(timeout=30)
+            if p.is_alive():
+                p.terminate()
+                p.join(timeout=5)
+            if p.is_alive():
+                p.kill()
+                p.join()
+        for c in self.conns:
+            c.close()
+        for w in self.built:
+            try:
+                w.close()
+            except Exception:
+                pass
+
+
+class _sigint_ignored:
+    """SIGINT ignored inside the block (in the main thread; elsewhere a no-op), so the worker
+    process started in it ignores it from its first instruction (an ignored signal survives
+    exec, and Python then installs no KeyboardInterrupt handler)."""
+
+    def __enter__(self) -> None:
+        self._old: Any = None
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    def __exit__(self, *exc: object) -> None:
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+
+
+def run_parallel(todo: Sequence[tuple[int, EpisodeSpec]], commit: Callable[[int, Row], None],
+                 *, workers: int, parallel: Parallel, make_worker: WorkerFactory,
+                 job: EpisodeJob, first: FPVWorker | None = None) -> None:
+    """Run the episodes ``todo`` (``(index, spec)`` in order) on ``workers`` workers and call
+    ``commit(index, row)`` in the order of ``todo`` (a row that finished early waits for the
+    ones before it; at most ``2 * workers`` episodes are out at once). The first failure
+    (an episode that raised, a worker that could not start or died) stops the hand-out; the
+    episodes before it finish and are committed, then it is raised.
+    ``first``: a worker the caller already has (thread workers only: worker 0)."""
+    from multiprocessing.connection import wait
+
+    if not todo:
+        return
+    n = min(workers, len(todo))
+    window = 2 * n
+    pool = _Pool(n, parallel, make_worker, job, first)
+    graceful = False
+    try:
+        sent = committed = 0
+        held: dict[int, Row] = {}
+        idle: list[int] = []  # workers that said "ready" and run nothing
+        running: dict[int, int] = {}  # worker -> position
+        live = set(range(n))
+        failure: tuple[int, BaseException] | None = None
+
+        def fail(at: int, e: BaseException) -> None:
+            nonlocal failure
+            if failure is None or at < failure[0]:
+                failure = (at, e)
+
+        while committed < len(todo):
+            while failure is None and idle and sent < len(todo) and sent - committed < window:
+                w = idle.pop(0)
+                pool.conns[w].send((sent, todo[sent][1]))
+                running[w] = sent
+                sent += 1
+            if failure is not None and (committed >= failure[0] or not running or not live):
+                break  # nothing before the failure is still to come
+            if not live:
+                raise WorkerError("every FPV worker ended before the episodes were done")
+            for ready in wait([pool.conns[i] for i in sorted(live)]):
+                w = pool.conns.index(ready)
+                try:
+                    message: tuple[str, int, Any] = pool.conns[w].recv()
+                    kind, pos, payload = message
+                except (EOFError, OSError):
+                    live.discard(w)
+                    at = running.pop(w, None)
+                    what = (f"while running episode {todo[at][1].episode_id}"
+                            if at is not None else "before its first episode")
+                    fail(committed if at is None else at, WorkerError(
+                        f"FPV worker {w} died (exit code {pool.exit_code(w)}) {what}; the "
+                        "episodes recorded so far are kept, re-run to resume"))
+                    continue
+                running.pop(w, None)
+                if kind == "ready":
+                    idle.append(w)
+                elif kind == "row":
+                    idle.append(w)
+                    held[pos] = payload
+                    while committed in held:
+                        commit(todo[committed][0], held.pop(committed))
+                        committed += 1
+                else:  # "failed": the worker has ended
+                    live.discard(w)
+                    fail(pos if pos >= 0 else len(todo), payload)
+        if failure is not None:
+            raise failure[1]
+        graceful = True
+    finally:
+        pool.close(graceful=graceful)
+
+
+class FPVEvaluation:
+    """Run episodes into a run folder (:mod:`select2plan.eval.runfolder`: locked, atomic
+    manifest, resumable with one line per finished episode).
+
+    ``workers`` > 1 runs that many episodes side by side (see the module docs): each worker
+    gets its own environment and policy from ``make_worker`` (required then), in worker
+    processes (``parallel="process"``) or threads (``"thread"``; worker 0 is ``env`` and
+    ``planner``). The number of workers is not part of the run's identity: a run resumes
+    with any number of them."""
+
+    def __init__(self, env: FPVEnvironment, planner: Any, commands: Any,
+                 episodes: Sequence[EpisodeSpec], out: str | Path, config: dict[str, Any], *,
+                 max_steps: int = 25, grid_size: float = 0.25,
+                 progress: Callable[[int, int], None] | None = None, workers: int = 1,
+                 make_worker: WorkerFactory | None = None,
+                 parallel: Parallel = "process") -> None:
+        import select2plan
+
+        if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+            raise InputError(f"workers: must be an integer of at least 1, got {workers!r}")
+        if workers > 1 and make_worker is None:
+            raise InputError(f"workers: {workers} workers need make_worker (each builds its "
+                             "own environment and policy)")
+        if parallel not in ("process", "thread"):
+            raise InputError(f"parallel: must be 'process' or 'thread', got {parallel!r}")
+        self.env, self.planner, self.commands = env, planner, commands
+        self.episodes = list(episodes)
+        self.out = Path(out)
+        self.config = dict(config)
+        self.max_steps, self.grid_size, self.progress = max_steps, grid_size, progress
+        self.workers, self.make_worker, self.parallel = workers, make_worker, parallel
+        self.folder: RunFolder[str] = RunFolder(
+            self.out, {**self.config, "max_steps": max_steps},
+            key=lambda r: str(r["episode"]),
+            extra={"package_version": select2plan.__version__, "git_commit": git_commit(),
+                   "episodes": [e.episode_id for e in self.episodes]})
+        self.run_id = self.folder.run_id
+
+    @property
+    def hfov(self) -> float:
+        """The environment's horizontal field of view in degrees, for the compass (AI2-THOR's
+        ``fieldOfView`` is vertical: the adapter converts it)."""
+        from select2plan.envs.fpv.base import horizontal_fov_of
+
+        return horizontal_fov_of(self.env)
+
     def run(self) -> dict[str, Any]:
-        """Run every episode not yet recorded, then write the derived outputs."""
+        """Run every episode not yet recorded (in order; on ``workers`` workers side by side),
+        then write the derived outputs."""
         with self.folder:
             done = self.folder.done()
-            for i, spec in enumerate(self.episodes):
-                if spec.episode_id in done:
-                    continue
-                res = run_episode(self.env, self.planner, spec, self.commands,
-                                  max_steps=self.max_steps, grid_size=self.grid_size,
-                                  frame_sink=self._frames(spec.episode_id))
-                row = res.row()
+            todo = [(i, spec) for i, spec in enumerate(self.episodes)
+                    if spec.episode_id not in done]
+            job = EpisodeJob(self.commands, FrameWriter(self.out, self.commands, self.hfov),
+                       self.max_steps, self.grid_size)
+
+            def commit(i: int, row: Row) -> None:
                 self.folder.append(row)
-                done[spec.episode_id] = row
+                done[self.episodes[i].episode_id] = row
                 if self.progress:
                     self.progress(i + 1, len(self.episodes))
+
+            if self.workers == 1 or len(todo) <= 1:
+                here = FPVWorker(self.env, self.planner)
+                for i, spec in todo:
+                    commit(i, job.run(here, spec))
+            else:
+                assert self.make_worker is not None
+                run_parallel(todo, commit, workers=self.workers, parallel=self.parallel,
+                             make_worker=self.make_worker, job=job,
+                             first=FPVWorker(self.env, self.planner)
+                             if self.parallel == "thread" else None)
             rows = [done[e.episode_id] for e in self.episodes if e.episode_id in done]
             return self.write_outputs(rows)
 
@@ -319,5 +629,7 @@ class FPVEvaluation:
                               "vertical-align:top;margin:2px}.s img{width:160px}")
 
 
-__all__ = ["EPISODE_COLUMNS", "EpisodeResult", "FPVEvaluation", "StepLog", "episode_failed",
-           "fpv_table", "planner_failed_steps", "run_episode", "spl_of", "sr_spl"]
+__all__ = ["EPISODE_COLUMNS", "EpisodeJob", "EpisodeResult", "FPVEvaluation", "FPVWorker",
+           "FrameWriter", "Parallel", "StepLog", "WorkerError", "WorkerFactory", "episode_failed",
+           "fpv_table", "planner_failed_steps", "run_episode", "run_parallel", "spl_of",
+           "sr_spl"]
