@@ -12,8 +12,8 @@
 use crate::error::{CoreError, Result};
 use crate::kernels;
 use crate::mmr::{
-    bad_row, check_common, check_rows, chunk_rows, gidx, prepare_query, score, Engine, Metric,
-    Rows, Selection, Slot, Stats,
+    bad_row, check_common, check_rows, chunk_rows, gidx, in_pool, prepare_query, score, Engine,
+    Metric, Rows, Selection, Slot, Stats,
 };
 use half::f16;
 use rayon::prelude::*;
@@ -72,6 +72,19 @@ impl Rows for StoreRows<'_> {
         match self.store {
             Store::F32(d) => kernels::dot2(&d[r], x, y),
             Store::F16(d) => kernels::dot2_f16(&d[r], x, y),
+        }
+    }
+    #[inline]
+    fn dot_row_pair(&self, g: usize, x: &[f32], y: &[f32]) -> (f32, f32) {
+        let r = g * self.dim..(g + 1) * self.dim;
+        match self.store {
+            // `kernels::dot2` rounds each dot exactly as `kernels::dot` does; the f16 pair
+            // kernel does not, so f16 rows take two reads.
+            Store::F32(d) => kernels::dot2(&d[r], x, y),
+            Store::F16(d) => {
+                let row = &d[r];
+                (kernels::dot_f16(row, x), kernels::dot_f16(row, y))
+            }
         }
     }
     fn decode_row(&self, g: usize, out: &mut [f32]) {
@@ -426,7 +439,7 @@ impl MemoryIndex {
     ) -> Result<(Selection, Stats)> {
         let cand = check_common(self.n, k, lambda, candidates)?;
         let q = prepare_query(query, self.dim, self.metric)?;
-        self.run(&q, k, lambda, cand.as_deref())
+        in_pool(|| self.run(&q, k, lambda, cand.as_deref()))
     }
 
     /// One MMR per row of the `b x dim` `queries`; queries run in parallel.

@@ -40,7 +40,8 @@ pub fn dot_and_sqnorm(a: &[f32], q: &[f32]) -> (f32, f32) {
     portable::dot_and_sqnorm(a, q)
 }
 
-/// `(dot(a, x), dot(a, y))` in one read of `a`.
+/// `(dot(a, x), dot(a, y))` in one read of `a`, each rounded exactly as [`dot`] rounds it (the
+/// lazy MMR refresh relies on this to stay bit-identical).
 #[inline]
 pub fn dot2(a: &[f32], x: &[f32], y: &[f32]) -> (f32, f32) {
     #[cfg(target_arch = "x86_64")]
@@ -551,6 +552,19 @@ mod tests {
                 (s as f32 / u32::MAX as f32) * 2.0 - 1.0
             })
             .collect()
+    }
+
+    #[test]
+    fn dot2_rounds_each_dot_as_dot_does() {
+        // The lazy MMR refresh computes two dots per read with `dot2`; its answers (and
+        // scores) stay bit-identical only if each of them equals `dot`'s, bit for bit.
+        for n in (0..200).chain([767, 768, 769, 1024, 1536]) {
+            let a = data(n, 7 + n as u32);
+            let (x, y) = (data(n, 3000 + n as u32), data(n, 5000 + n as u32));
+            let (dx, dy) = dot2(&a, &x, &y);
+            assert_eq!(dx.to_bits(), dot(&a, &x).to_bits(), "n={n}");
+            assert_eq!(dy.to_bits(), dot(&a, &y).to_bits(), "n={n}");
+        }
     }
 
     #[test]

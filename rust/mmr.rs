@@ -40,6 +40,21 @@ pub(crate) fn chunk_rows(m: usize) -> usize {
 /// Lazy re-evaluation batches at least this large run in parallel.
 const PAR_BATCH: usize = 32;
 
+/// Per-call buffers of fewer slots than this are filled on the calling thread: a parallel fill
+/// only pays for itself where page faults dominate (millions of rows).
+const PAR_FILL: usize = 1 << 16;
+
+/// Runs `op` on a thread of rayon's pool and returns its result. A call from outside the pool
+/// (Python's thread) then pays one hand-over for the whole MMR instead of one blocking hand-over
+/// and wake-up per parallel step (the passes, the frontier, each large lazy batch): inside the
+/// pool, a parallel step runs on the calling worker and the others join in as they wake.
+pub(crate) fn in_pool<R: Send>(op: impl FnOnce() -> R + Send) -> R {
+    if rayon::current_thread_index().is_some() {
+        return op();
+    }
+    rayon::scope(|_| op())
+}
+
 /// How relevance and similarity are measured.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Metric {
@@ -86,6 +101,11 @@ pub(crate) trait Rows: Sync {
     fn dot_row(&self, g: usize, v: &[f32]) -> f32;
     /// `(dot(row g, x), dot(row g, y))` in one read of the row.
     fn dot2_row(&self, g: usize, x: &[f32], y: &[f32]) -> (f32, f32);
+    /// `(dot_row(g, x), dot_row(g, y))` bit for bit (unlike `dot2_row`, whose rounding may
+    /// differ), in one read of the row where a kernel allows it.
+    fn dot_row_pair(&self, g: usize, x: &[f32], y: &[f32]) -> (f32, f32) {
+        (self.dot_row(g, x), self.dot_row(g, y))
+    }
     /// Row `g` decoded to f32 into `out`.
     fn decode_row(&self, g: usize, out: &mut [f32]);
 }
@@ -110,6 +130,11 @@ impl Rows for F32Rows<'_> {
     }
     #[inline]
     fn dot2_row(&self, g: usize, x: &[f32], y: &[f32]) -> (f32, f32) {
+        kernels::dot2(self.row(g), x, y)
+    }
+    #[inline]
+    fn dot_row_pair(&self, g: usize, x: &[f32], y: &[f32]) -> (f32, f32) {
+        // `kernels::dot2` rounds each dot exactly as `kernels::dot` does.
         kernels::dot2(self.row(g), x, y)
     }
     fn decode_row(&self, g: usize, out: &mut [f32]) {
@@ -313,7 +338,11 @@ impl Scratch {
     pub fn reset(&mut self, m: usize, with_inv: bool) {
         fn fill<T: Copy + Send + Sync>(v: &mut Vec<T>, m: usize, value: T) {
             v.clear();
-            v.par_extend(rayon::iter::repeat_n(value, m));
+            if m < PAR_FILL {
+                v.resize(m, value);
+            } else {
+                v.par_extend(rayon::iter::repeat_n(value, m));
+            }
         }
         fill(&mut self.slots, m, Slot::exact(0.0));
         fill(&mut self.inv_norm, if with_inv { m } else { 0 }, 1.0);
@@ -375,7 +404,16 @@ fn refresh_slot<R: Rows>(
         slot.rel_exact = true;
     }
     if lambda < 1.0 {
-        for v in &sel_vecs[seen..] {
+        // Two missed selections per read of the row, each dot exactly as `dot_row` computes it.
+        let mut pairs = sel_vecs[seen..].chunks_exact(2);
+        for pair in &mut pairs {
+            let (a, b) = rows.dot_row_pair(g, &pair[0], &pair[1]);
+            let s = (a * inv).max(b * inv);
+            if s > slot.maxsim {
+                slot.maxsim = s;
+            }
+        }
+        if let [v] = pairs.remainder() {
             let s = rows.dot_row(g, v) * inv;
             if s > slot.maxsim {
                 slot.maxsim = s;
@@ -580,11 +618,13 @@ impl<'a, R: Rows> Engine<'a, R> {
                 .copied()
                 .filter(|&k| below(k))
                 .collect();
-            sample.sort_unstable_by(|a, b| b.total_cmp(a));
-            sample
-                .get(front.tier / step)
-                .copied()
-                .unwrap_or(f32::NEG_INFINITY)
+            // The (tier / step)-th largest sampled key: a selection, not a sort (the same value).
+            let at = front.tier / step;
+            if at < sample.len() {
+                *sample.select_nth_unstable_by(at, |a, b| b.total_cmp(a)).1
+            } else {
+                f32::NEG_INFINITY
+            }
         };
         let tier: Vec<Entry> = keys
             .par_iter()
@@ -740,12 +780,26 @@ pub fn mmr_with_stats(
     if m == 0 {
         return Ok((Selection::default(), Stats::default()));
     }
+    in_pool(|| run_f32(&rows, cand_ref, &q, k, lambda, m, metric))
+}
+
+/// The engine of [`mmr_with_stats`] on validated input (`m` > 0 candidates).
+fn run_f32(
+    rows: &F32Rows<'_>,
+    cand_ref: Option<&[u32]>,
+    q: &[f32],
+    k: usize,
+    lambda: f32,
+    m: usize,
+    metric: Metric,
+) -> Result<(Selection, Stats)> {
+    let dim = rows.dim;
     let cosine = metric == Metric::Cosine;
-    let mut eng = Engine::new(&rows, dim, cand_ref, &q, lambda, k, m, cosine);
+    let mut eng = Engine::new(rows, dim, cand_ref, q, lambda, k, m, cosine);
 
     // Pass 1: relevance and norms in one read of each candidate row, fused with the step-1
     // argmax of lambda * rel (C is empty), ties to the lowest row id.
-    let qr = &q;
+    let qr = q;
     let pass1 =
         |base: usize, s: &mut [Slot], mut inv: Option<&mut [f32]>| -> Result<Option<Entry>> {
             let mut best: Option<Entry> = None;
