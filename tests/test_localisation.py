@@ -169,6 +169,27 @@ def test_pass3_finds_small_oblique_markers(seed, room, cam, pose):
     assert d.floor_heading is not None and _angle(d.floor_heading, pose[2]) < 5
 
 
+def test_pass3_score_does_not_depend_on_where_the_search_started():
+    """The verification's score of a pose is computed on a disc centred on that pose, not on
+    the candidate it started from: started 1 cm around a 5-11 px marker at a grazing angle
+    (seed 4's benchmark miss, re-rendered), the scores agree (the old disc, fixed on the
+    candidate, gave 0.75-0.94 and the benchmark frame stayed below ``min_score``)."""
+    from select2plan.envs import generate_scene
+
+    pose = (6.3016, 1.9956, -2.7592)
+    f = generate_scene(4, 0, 0).render(pose)
+    loc = ArucoLocator(camera=f.camera_model, marker=f.marker, floor_mask=f.floor_mask)
+    gray = cv2.cvtColor(f.image, cv2.COLOR_BGR2GRAY)
+    hits = [loc._verify(gray, pose[0] + dx, pose[1] + dy, pose[2] - math.pi / 2)
+            for dx, dy in ((0.0, 0.0), (0.01, 0.0), (-0.01, 0.0), (0.0, 0.01), (0.0, -0.01))]
+    assert all(h is not None for h in hits)
+    scores = [h[3] for h in hits if h is not None]
+    assert min(scores) >= loc.min_score and max(scores) - min(scores) < 0.03
+    for h in hits:
+        assert h is not None and math.hypot(h[0] - pose[0], h[1] - pose[1]) < 0.02
+        assert _angle(h[2], pose[2]) < 4
+
+
 def test_verify_top_is_checked():
     with pytest.raises(InputError, match="verify_top"):
         ArucoLocator(verify_top=0)

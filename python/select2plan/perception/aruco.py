@@ -314,50 +314,74 @@ class ArucoLocator:
         """Score a candidate square on the marker plane as the robot's marker: the marker's
         pattern is predicted in the image (rays of 3x3 samples per pixel, blurred like a
         camera) and compared with the frame (normalised cross-correlation) at each of the
-        square's 4 orientations, then heading and centre are refined by local search.
+        square's 4 orientations, then heading and centre are refined by local search. The
+        compared region is a disc around the scored centre (it moves with the search), so a
+        pose scores the same whichever candidate the search started from.
         ``(x, y, theta, score)``, or None when the candidate leaves the frame."""
         cv2 = cv2_module()
         assert self.camera is not None and self.marker is not None
         cam, z, side = self.camera, self.marker.height, self.marker.size
         cell = side / (int(self._dict.markerSize) + 2)
         r_out = side / 2 * math.sqrt(2) + 0.5 * cell
-        ring = np.column_stack([cx + r_out * np.cos(np.linspace(0, 2 * math.pi, 16)),
-                                cy + r_out * np.sin(np.linspace(0, 2 * math.pi, 16)),
-                                np.full(16, z)])
-        uv, depth = cam.project(ring)
-        if (depth <= 0).any():
+        r_move = 2.0 * cell  # how far the local search may move the centre
+        r_cmp = r_out - 0.3 * cell  # the compared disc's radius, around the scored centre
+
+        def box(radius: float) -> tuple[int, int, int, int] | None:
+            ring = np.column_stack([
+                cx + radius * np.cos(np.linspace(0, 2 * math.pi, 16)),
+                cy + radius * np.sin(np.linspace(0, 2 * math.pi, 16)), np.full(16, z)])
+            uv, depth = cam.project(ring)
+            if (depth <= 0).any():
+                return None
+            return (max(int(math.floor(uv[:, 0].min())) - 2, 0),
+                    max(int(math.floor(uv[:, 1].min())) - 2, 0),
+                    min(int(math.ceil(uv[:, 0].max())) + 3, gray.shape[1]),
+                    min(int(math.ceil(uv[:, 1].max())) + 3, gray.shape[0]))
+
+        disc, win = box(r_out), box(r_out + r_move)
+        if disc is None or win is None:
             return None
-        x0, y0 = max(int(math.floor(uv[:, 0].min())) - 2, 0), max(int(math.floor(
-            uv[:, 1].min())) - 2, 0)
-        x1 = min(int(math.ceil(uv[:, 0].max())) + 3, gray.shape[1])
-        y1 = min(int(math.ceil(uv[:, 1].max())) + 3, gray.shape[0])
-        if x1 - x0 < 4 or y1 - y0 < 4 or (x1 - x0) * (y1 - y0) > 40_000:
+        if (disc[2] - disc[0] < 4 or disc[3] - disc[1] < 4
+                or (disc[2] - disc[0]) * (disc[3] - disc[1]) > 40_000):
             return None
+        x0, y0, x1, y1 = win
         ys, xs = np.mgrid[y0:y1, x0:x1].astype(np.float64)
         sub = (np.arange(3) + 0.5) / 3 - 0.5
         offs = np.array([(ox, oy) for oy in sub for ox in sub])
         pix = np.column_stack([xs.ravel(), ys.ravel()])
         grid = (pix[None, :, :] + offs[:, None, :]).reshape(-1, 2)
-        samples = (cam.intersect_plane(grid, z)[:, :2] - (cx, cy)).reshape(len(offs), -1, 2)
+        samples = (cam.intersect_plane(grid, z)[:, :2] - (cx, cy)).reshape(
+            len(offs), xs.shape[0], xs.shape[1], 2)
         if not np.isfinite(samples).all():
             return None
         centre = samples.mean(axis=0)
-        mask = (np.hypot(centre[:, 0], centre[:, 1]) <= r_out - 0.3 * cell).reshape(xs.shape)
-        if mask.sum() < 12:
-            return None
-        patch = gray[y0:y1, x0:x1].astype(np.float64)
+        patch_all = gray[y0:y1, x0:x1].astype(np.float64)
 
         def score(theta: float, ox: float, oy: float, inner: bool = False) -> float:
+            # the disc compared is centred on the scored centre (ox, oy), not on the candidate:
+            # a pose's score must not depend on where its search started (furniture or floor
+            # next to the marker would count for more or less of the disc)
+            near = np.hypot(centre[..., 0] - ox, centre[..., 1] - oy) <= r_cmp
+            rows, cols = np.nonzero(near.any(axis=1))[0], np.nonzero(near.any(axis=0))[0]
+            if len(rows) < 2 or len(cols) < 2:
+                return -1.0
+            r0, r1 = max(rows[0] - 2, 0), min(rows[-1] + 3, near.shape[0])
+            c0, c1 = max(cols[0] - 2, 0), min(cols[-1] + 3, near.shape[1])
+            mask = near[r0:r1, c0:c1]
+            if mask.sum() < 12:
+                return -1.0
+            smp = samples[:, r0:r1, c0:c1]
             c, s = math.cos(theta), math.sin(theta)
-            dx, dy = samples[..., 0] - ox, samples[..., 1] - oy
+            dx, dy = smp[..., 0] - ox, smp[..., 1] - oy
             fwd, left = dx * c + dy * s, -dx * s + dy * c
             val = self._marker_values(fwd, left).mean(axis=0)
-            pred = cv2.GaussianBlur(val.reshape(xs.shape), (0, 0), 0.7)
+            pred = cv2.GaussianBlur(val, (0, 0), 0.7)
+            patch = patch_all[r0:r1, c0:c1]
             sel = mask
             if inner:  # only the code: the bits inside the black border
                 half = side / 2 * (1 - 2 / (int(self._dict.markerSize) + 2))
                 sel = mask & ((np.abs(fwd.mean(axis=0)) < half)
-                              & (np.abs(left.mean(axis=0)) < half)).reshape(xs.shape)
+                              & (np.abs(left.mean(axis=0)) < half))
                 if sel.sum() < 6:
                     return -1.0
             o = patch[sel] - patch[sel].mean()
@@ -394,7 +418,7 @@ class ArucoLocator:
                     moved = False
                     for dx, dy, dt in ((step_pos, 0, 0), (-step_pos, 0, 0), (0, step_pos, 0),
                                        (0, -step_pos, 0), (0, 0, step_deg), (0, 0, -step_deg)):
-                        if math.hypot(ox + dx, oy + dy) > 2.0 * cell:
+                        if math.hypot(ox + dx, oy + dy) > r_move:
                             continue
                         sc = score(th + math.radians(dt), ox + dx, oy + dy)
                         if sc > best_s + 1e-9:
