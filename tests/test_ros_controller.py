@@ -4,6 +4,7 @@ robot; the planner runs off the control step; bad images are refused with a clea
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 
@@ -378,3 +379,46 @@ def test_goal_topic_in_pixels_and_on_the_floor_agree(world):
         goal_from_point(cal, -5.0, 10.0, "pixel")
     with pytest.raises(InputError, match="not a finite point"):
         goal_from_point(cal, float("nan"), 1.0, "floor")
+
+
+def test_the_robot_track_bridges_a_few_missed_frames_then_stops(world) -> None:
+    """A frame where the locator misses the robot (passing behind furniture) is bridged by the
+    track for ``max_missed_frames`` frames, moved by the command being driven; one more and the
+    locator's error stops the robot. A robot never found is not invented."""
+    from select2plan.perception import ArucoLocator, RobotNotFound
+
+    scene, frame, cal = world
+    clock = Clock()
+    ctl, _ = _controller(cal, GeometricPlanner(), clock, max_missed_frames=2)
+    loc = ArucoLocator(camera=cal.camera, marker=cal.marker, floor_mask=cal.floor_mask)
+    g = frame.goal
+    goal = lambda im: ((g.x, g.y, g.radius), (g.floor_x, g.floor_y))  # noqa: E731
+    hidden = {"on": False}
+
+    def locate(image):
+        if hidden["on"]:
+            raise RobotNotFound("robot: no marker found")
+        return loc.locate(image)
+
+    never = _controller(cal, GeometricPlanner(), Clock(), max_missed_frames=2)[0]
+    hidden["on"] = True
+    obs = never.perceive(frame.image, clock.t, locate, goal)
+    assert obs.error is not None and "no marker found" in obs.error
+    hidden["on"] = False
+    seen = ctl.perceive(frame.image, clock.t, locate, goal)
+    assert seen.error is None
+    ctl._sent.append((clock.t, 0.2, 0.0))  # driving straight ahead at 0.2 m/s
+    hidden["on"] = True
+    x0, y0, th = seen.robot_floor
+    for i in (1, 2):
+        clock.t += 0.5
+        obs = ctl.perceive(frame.image, clock.t, locate, goal)
+        assert obs.error is None, obs.error
+        x, y, _ = obs.robot_floor
+        assert math.hypot(x - x0, y - y0) == pytest.approx(0.1 * i, abs=0.02)
+        assert math.atan2(y - y0, x - x0) == pytest.approx(th, abs=0.05)
+    clock.t += 0.5
+    obs = ctl.perceive(frame.image, clock.t, locate, goal)
+    assert obs.error is not None and "3 frame(s) missed" in obs.error
+    with pytest.raises(InputError, match="max_missed_frames"):
+        ControlSettings(max_missed_frames=-1)

@@ -52,7 +52,8 @@ def ros_tpv(args: argparse.Namespace) -> int:
                                    replan_after=args.replan_after,
                                    image_timeout=args.image_timeout,
                                    pose_timeout=args.pose_timeout,
-                                   goal_tolerance=args.goal_tolerance)
+                                   goal_tolerance=args.goal_tolerance,
+                                   max_missed_frames=args.max_missed_frames)
         options = NodeOptions(calibration=args.calibration, compressed=args.compressed,
                               twist_stamped=args.twist_stamped, robot_source=args.robot_source,
                               goal_source=args.goal_source, floor_frame=args.floor_frame)
@@ -124,6 +125,10 @@ def add_parsers(sub: Any) -> None:
     t.add_argument("--goal-tolerance", type=positive_float, default=cs.goal_tolerance,
                    help=f"m from the goal that counts as reached (default: "
                    f"{cs.goal_tolerance:g})")
+    t.add_argument("--max-missed-frames", type=nonnegative_int, default=cs.max_missed_frames,
+                   help="frames in a row the robot track bridges when the robot is not found "
+                   f"(moved by the commanded twist; 0: stop at once; default: "
+                   f"{cs.max_missed_frames})")
     t.add_argument("--compressed", action="store_true",
                    help="subscribe image/compressed (sensor_msgs/CompressedImage)")
     t.add_argument("--twist-stamped", action="store_true",

@@ -34,6 +34,7 @@ from select2plan.envs.tpv.camera import apply_homography
 from select2plan.errors import InputError
 from select2plan.keypoints import KeypointParams
 from select2plan.perception.calibration import Calibration
+from select2plan.perception.track import RobotTrack
 from select2plan.planners.base import Plan, TPVInput, TPVPlannerProtocol
 
 STATES = ("idle", "planning", "tracking", "reached", "failed")
@@ -49,6 +50,7 @@ class ControlSettings:
     pose_timeout: float = 5.0       # s since the frame the pose was located in -> stop
     goal_tolerance: float = 0.25    # m from the goal -> reached
     retry_after: float = 1.0        # s after a failed plan before the next try
+    max_missed_frames: int = 3      # frames the robot track bridges when the robot is not found
     gains: dict[str, float] = field(default_factory=dict)  # PathTracker overrides
 
     def __post_init__(self) -> None:
@@ -59,6 +61,10 @@ class ControlSettings:
                 raise InputError(f"{name}: must be a positive number, got {v!r}")
         if not isinstance(self.replan_after, int) or self.replan_after < 1:
             raise InputError(f"replan_after: must be an integer >= 1, got {self.replan_after!r}")
+        if isinstance(self.max_missed_frames, bool) or not isinstance(
+                self.max_missed_frames, int) or self.max_missed_frames < 0:
+            raise InputError(f"max_missed_frames: must be an integer >= 0, got "
+                             f"{self.max_missed_frames!r}")
 
 
 @dataclass(frozen=True)
@@ -185,6 +191,8 @@ class TPVController:
         self._plan_error: str | None = None
         self._failed_at: float | None = None
         self._sent: deque[tuple[float, float, float]] = deque(maxlen=4096)
+        self.track = RobotTrack(max_missed=settings.max_missed_frames)
+        self._track_stamp: float | None = None
         self._logged: str | None = None
         self.plans = 0
         self.state = "idle"
@@ -213,7 +221,7 @@ class TPVController:
 
         try:
             self.cal.check_image(image, "image")
-            det = locate(image)
+            det = self._tracked(locate, image, stamp)
             if det.floor_xy is not None and det.floor_heading is not None:
                 rf = (float(det.floor_xy[0]), float(det.floor_xy[1]), float(det.floor_heading))
             else:
@@ -229,6 +237,35 @@ class TPVController:
             return Observation(stamp=stamp, error=str(e))
         return Observation(stamp=stamp, image=image, robot_px=(float(det.x), float(det.y)),
                            robot_floor=rf, goal_px=gpx, goal_floor=gfl)
+
+    def _tracked(self, locate: Callable[..., Any], image: npt.NDArray[np.uint8],
+                 stamp: float) -> Any:
+        """``locate(image)`` through the robot track (:class:`RobotTrack`, moved by the
+        commanded twist): a frame where the robot is not found is bridged by the track's
+        prediction (``source="tracked"``) for up to ``max_missed_frames`` frames in a row;
+        after that, or before the robot was ever found, the locator's RobotNotFound."""
+        from select2plan.perception import RobotDetection, RobotNotFound
+
+        dt = (stamp - self._track_stamp) if self._track_stamp is not None else 0.0
+        if not dt > 0:
+            dt = 1.0 / self.settings.control_rate
+        self._track_stamp = stamp
+        twist = (self._sent[-1][1], self._sent[-1][2]) if self._sent else None
+        try:
+            det = locate(image)
+        except RobotNotFound as e:
+            st = self.track.update(None, dt, twist=twist)
+            if st.lost or st.xy is None or st.units != "m" or st.heading is None:
+                raise RobotNotFound(f"{e} (the track does not bridge it: "
+                                    f"{st.missed} frame(s) missed)") from None
+            fx, fy = st.xy
+            px, py = apply_homography(np.linalg.inv(self.cal.homography), [[fx, fy]])[0]
+            return RobotDetection(x=float(px), y=float(py), heading=None, confidence=0.0,
+                                  source="tracked", method="floor_contact",
+                                  floor_xy=(fx, fy), floor_heading=st.heading)
+        if isinstance(det, RobotDetection):
+            self.track.update(det, dt, twist=twist)
+        return det  # a detection is used as it is; the track only bridges the misses
 
     def check_goal(self, goal_px: tuple[float, float, float]) -> None:
         """InputError unless the goal pixel is inside the frame and on the floor mask."""

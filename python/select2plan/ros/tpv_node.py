@@ -307,6 +307,8 @@ def _declare(node: Any, o: NodeOptions, s: ControlSettings) -> tuple[NodeOptions
                            pose_timeout=float(get("pose_timeout", float(s.pose_timeout))),
                            goal_tolerance=float(get("goal_tolerance", float(s.goal_tolerance))),
                            retry_after=float(get("retry_after", float(s.retry_after))),
+                           max_missed_frames=int(get("max_missed_frames",
+                                                     s.max_missed_frames)),
                            gains=s.gains)
     if not opts.calibration:
         raise InputError("calibration: required (--calibration CAL or -p calibration:=CAL)")
