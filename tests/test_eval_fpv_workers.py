@@ -198,9 +198,9 @@ def test_bad_worker_counts_are_refused(tmp_path, run_cli):
 # ---- the CLI, killed and interrupted ------------------------------------------------------------
 
 
-def _cli(out: Path, *extra: str) -> list[str]:
+def _cli(out: Path, *extra: str, episodes: int = 3) -> list[str]:
     return [sys.executable, "-m", "select2plan.cli", "eval", "fpv", "--env", "offline",
-            "--episodes", "3", "--vlm", "oracle", "--out", str(out), *extra]
+            "--episodes", str(episodes), "--vlm", "oracle", "--out", str(out), *extra]
 
 
 def _env() -> dict[str, str]:
@@ -226,11 +226,19 @@ def _children(pid: int) -> set[int]:
     return kids
 
 
-def _start_and_wait_for_rows(out: Path, rows: int) -> tuple[subprocess.Popen[bytes], set[int]]:
-    """Start a 2-worker CLI run (12 episodes) in its own session and return once it has
-    recorded ``rows`` episodes, with its child processes."""
-    p = subprocess.Popen(_cli(out, "--workers", "2"), env=_env(), stdout=subprocess.DEVNULL,
-                         stderr=subprocess.PIPE, start_new_session=True)
+def _default_sigint() -> None:
+    """In the child before exec: SIGINT handled as a shell starts a command (the test
+    process may have inherited it ignored)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def _start_and_wait_for_rows(out: Path, rows: int, episodes: int = 3
+                             ) -> tuple[subprocess.Popen[bytes], set[int]]:
+    """Start a 2-worker CLI run (``episodes`` per scene type, 4 types) in its own session and
+    return once it has recorded ``rows`` episodes, with its child processes."""
+    p = subprocess.Popen(_cli(out, "--workers", "2", episodes=episodes), env=_env(),
+                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                         start_new_session=True, preexec_fn=_default_sigint)
     deadline = time.monotonic() + 120
     while _lines(out / "results.jsonl") < rows:
         assert p.poll() is None, p.stderr.read().decode() if p.stderr else ""
@@ -283,13 +291,16 @@ def test_ctrl_c_stops_a_parallel_run_with_130_and_its_workers(tmp_path, run_cli)
     """Ctrl-C (SIGINT to the whole process group, as a terminal sends it): the parent exits
     130 with nothing torn, the workers are gone, and the run resumes."""
     out = tmp_path / "run"
-    p, kids = _start_and_wait_for_rows(out, 1)
+    # 100 episodes: the run is still going when the signal comes (an exit 0 would mean the
+    # interrupt was ignored, not that it came too late)
+    p, kids = _start_and_wait_for_rows(out, 1, episodes=25)
     os.killpg(p.pid, signal.SIGINT)
     _, err = p.communicate(timeout=60)
     assert p.returncode == 130, err.decode()
     assert "interrupted" in err.decode()
     assert _gone(kids, within=10), "worker processes outlived the interrupted run"
     assert (out / "results.jsonl").read_bytes().endswith(b"\n")
-    r = run_cli(*_cli(out, "--workers", "2")[3:])
+    assert _lines(out / "results.jsonl") < 100
+    r = run_cli(*_cli(out, "--workers", "2", episodes=25)[3:])
     assert r.code == 0, r.err
-    assert json.loads(r.out)["episodes"] == 12
+    assert json.loads(r.out)["episodes"] == 100
