@@ -428,3 +428,17 @@ def test_encoded_images_shared_by_threads():
     with ThreadPoolExecutor(8) as pool:
         out = list(pool.map(use, range(400)))
     assert len(set(out)) == 1 and len(cache) <= 3 and cache.hits + cache.misses == 400
+
+
+def test_a_fail_fast_client_keeps_its_inner_clients_budget_limit_and_provider():
+    """The factory's wrapper (used by `plan tpv`, `demo`, the ROS node) passes on what the
+    planner sizes requests by."""
+    from select2plan.factory import FailFastClient
+    from select2plan.vlm.images import client_image_budget, client_provider, client_request_limit
+
+    inner = make_client("gemini", "gemini-2.5-flash", base_url="http://127.0.0.1:9",
+                        api_key="k", image_budget=ImageBudget(max_side=640),
+                        max_request_bytes=123_456)
+    wrapped = FailFastClient(inner)
+    assert client_image_budget(wrapped).max_side == 640
+    assert client_request_limit(wrapped) == 123_456 and client_provider(wrapped) == "gemini"

@@ -146,22 +146,17 @@ class VLMRequestTooLarge(VLMError):
 
 
 def client_image_budget(client: Any) -> ImageBudget:
-    """The budget a client declares (``client.image_budget``; a wrapper's ``inner``'s), or the
-    OpenAI-compatible default for a client that declares none."""
-    for c in (client, getattr(client, "inner", None)):
-        b = getattr(c, "image_budget", None)
-        if isinstance(b, ImageBudget):
-            return b
-    return OPENAI_IMAGE_BUDGET
+    """The budget a client declares (``client.image_budget``; a wrapper such as the factory's
+    ``FailFastClient`` passes on its inner client's), or the OpenAI-compatible default for a
+    client that declares none."""
+    b = getattr(client, "image_budget", None)
+    return b if isinstance(b, ImageBudget) else OPENAI_IMAGE_BUDGET
 
 
 def client_provider(client: Any) -> Literal["gemini", "openai"]:
     """The token-counting rule of a client (:mod:`select2plan.vlm.estimate`): ``"gemini"`` for
     a Gemini client (or a wrapper of one), else the OpenAI-compatible (Qwen2.5-VL) one."""
-    for c in (client, getattr(client, "inner", None)):
-        if getattr(c, "provider", None) == "gemini":
-            return "gemini"
-    return "openai"
+    return "gemini" if getattr(client, "provider", None) == "gemini" else "openai"
 
 
 def request_record(fit: FitReport, conversation: Conversation, client: Any,
@@ -180,11 +175,8 @@ def request_record(fit: FitReport, conversation: Conversation, client: Any,
 
 def client_request_limit(client: Any) -> int | None:
     """The request-size limit in bytes a client declares (``max_request_bytes``), or None."""
-    for c in (client, getattr(client, "inner", None)):
-        v = getattr(c, "max_request_bytes", None)
-        if isinstance(v, int) and not isinstance(v, bool):
-            return v
-    return None
+    v = getattr(client, "max_request_bytes", None)
+    return v if isinstance(v, int) and not isinstance(v, bool) else None
 
 
 def resize_to_budget(image: npt.NDArray[np.uint8], budget: ImageBudget
