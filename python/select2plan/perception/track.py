@@ -69,6 +69,15 @@ class RobotTrack:
         self._units = ""
         self.missed = 0
 
+    def set_heading(self, heading: float) -> None:
+        """Give the track its heading from outside (the ROS node's heading bootstrap, for a
+        detector that gives none); from then on the commanded twist and the motion keep it."""
+        if self._x is None or self.lost:
+            raise InputError("set_heading: there is no track (no detection yet, or lost)")
+        if not math.isfinite(float(heading)):
+            raise InputError(f"heading: expected a finite angle, got {heading!r}")
+        self._heading = math.atan2(math.sin(float(heading)), math.cos(float(heading)))
+
     @property
     def lost(self) -> bool:
         """Whether there is no track to trust (never started, or too many frames missed)."""

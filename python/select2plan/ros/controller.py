@@ -13,6 +13,12 @@ Safety: the command is zero (and ``state`` says why) when no frame came for ``im
 seconds, the last located pose is older than ``pose_timeout``, the frame was bad (encoding,
 size), the robot or the goal was not found or the goal is off the floor, a plan failed, or the
 robot is at the goal. A zero command is also what :meth:`stop` returns (on shutdown).
+
+A locator that gives a position and no heading (a YOLO box) starts the heading bootstrap
+(:class:`HeadingBootstrap`): the tracker never runs while the heading is unknown; the robot
+creeps straight ahead, slowly and a bounded distance, only when the floor around it is free
+in every direction, and the heading is the direction it moved. After that the robot track
+(:class:`RobotTrack`, moved by the commanded twist and corrected by the detections) keeps it.
 """
 
 from __future__ import annotations
@@ -37,7 +43,7 @@ from select2plan.perception.calibration import Calibration
 from select2plan.perception.track import RobotTrack
 from select2plan.planners.base import Plan, TPVInput, TPVPlannerProtocol
 
-STATES = ("idle", "planning", "tracking", "reached", "failed")
+STATES = ("idle", "bootstrapping", "planning", "tracking", "reached", "failed")
 
 
 @dataclass(frozen=True)
@@ -51,14 +57,27 @@ class ControlSettings:
     goal_tolerance: float = 0.25    # m from the goal -> reached
     retry_after: float = 1.0        # s after a failed plan before the next try
     max_missed_frames: int = 3      # frames the robot track bridges when the robot is not found
+    robot_radius: float = 0.2       # m: the robot's footprint (bootstrap clearance, box anchor)
+    creep_distance: float = 0.2     # m: the most the heading bootstrap drives the robot
+    creep_speed: float = 0.05       # m/s: the heading bootstrap's straight creep
     gains: dict[str, float] = field(default_factory=dict)  # PathTracker overrides
 
     def __post_init__(self) -> None:
         for name in ("control_rate", "image_timeout", "pose_timeout", "goal_tolerance",
-                     "retry_after"):
+                     "retry_after", "creep_distance", "creep_speed"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise InputError(f"{name}: must be a positive number, got {v!r}")
+        if not (isinstance(self.robot_radius, int | float) and math.isfinite(self.robot_radius)
+                and self.robot_radius >= 0):
+            raise InputError(f"robot_radius: must be a number >= 0 (m), got "
+                             f"{self.robot_radius!r}")
+        if self.creep_speed > 0.2:
+            raise InputError(f"creep_speed: the heading bootstrap creeps; at most 0.2 m/s, "
+                             f"got {self.creep_speed!r}")
+        if self.creep_distance > 1.0:
+            raise InputError(f"creep_distance: the heading bootstrap creeps; at most 1 m, "
+                             f"got {self.creep_distance!r}")
         if not isinstance(self.replan_after, int) or self.replan_after < 1:
             raise InputError(f"replan_after: must be an integer >= 1, got {self.replan_after!r}")
         if isinstance(self.max_missed_frames, bool) or not isinstance(
@@ -79,6 +98,7 @@ class Observation:
     goal_px: tuple[float, float, float] | None = None
     goal_floor: tuple[float, float] | None = None
     error: str | None = None
+    robot_fix: tuple[float, float] | None = None  # floor x, y when the heading is not known
 
 
 @dataclass(frozen=True)
@@ -131,6 +151,162 @@ def goal_from_point(cal: Calibration, x: float, y: float, frame_id: str
                              f"({goal_px[0]:.1f}, {goal_px[1]:.1f}), off the floor (outside the "
                              "frame or the calibration's floor mask)")
     return goal_px, (float(fx), float(fy))
+
+
+def floor_disc_blocked(cal: Calibration, xy: tuple[float, float], radius: float,
+                       step: float = 0.02) -> str | None:
+    """Whether the floor disc of ``radius`` metres around ``xy`` (floor) is free per the
+    calibration's floor mask: None when every sample (rings ``step`` m apart, points ``step``
+    m apart on each ring) is on the floor mask inside the frame, else where it is not (the
+    nearest blocked sample: distance and direction, CCW from the floor's +x)."""
+    mask = cal.floor_mask
+    assert mask is not None
+    n_r = max(1, int(math.ceil(radius / step)))
+    rs = np.linspace(0.0, radius, n_r + 1)
+    pts, where = [], []
+    for r in rs:
+        n_a = max(8, int(math.ceil(2 * math.pi * r / step)))
+        a = np.linspace(0.0, 2 * math.pi, n_a, endpoint=False)
+        pts.append(np.stack([xy[0] + r * np.cos(a), xy[1] + r * np.sin(a)], axis=1))
+        where.append(np.stack([np.full(n_a, r), a], axis=1))
+    floor, polar = np.vstack(pts), np.vstack(where)
+    px = apply_homography(np.linalg.inv(np.asarray(cal.homography, np.float64)), floor)
+    h, w = mask.shape
+    ok = np.all(np.isfinite(px), axis=1)
+    xi = np.where(ok, np.round(px[:, 0]), -1).astype(np.int64)
+    yi = np.where(ok, np.round(px[:, 1]), -1).astype(np.int64)
+    ok &= (xi >= 0) & (xi < w) & (yi >= 0) & (yi < h)
+    ok[ok] = mask[yi[ok], xi[ok]]
+    if ok.all():
+        return None
+    i = int(np.flatnonzero(~ok)[0])  # samples go outwards: the first is the nearest
+    r, a = polar[i]
+    return (f"not floor (calibration's floor mask) {r:.2f} m from the robot toward "
+            f"{math.degrees(a):.0f} deg")
+
+
+class HeadingBootstrap:
+    """The heading of a robot that a locator finds without one (a YOLO box), learned by
+    driving it: the rclpy-free state machine of the node (phases ``rest`` -> ``creep`` ->
+    ``settle`` -> ``done``, or ``failed``).
+
+    - ``rest``: the robot stands (zero command); ``REST_FIXES`` position fixes taken after it
+      stopped give its position and the detection noise (their RMS spread). It creeps only
+      when the floor disc of ``creep_distance + robot_radius`` around it is free in EVERY
+      direction per the calibration's floor mask (the heading is unknown, so any direction
+      may be the one it drives); otherwise it stays stopped, the error names where the floor
+      is not free, and each new fix checks again (someone may move the robot).
+    - ``creep``: straight ahead at ``creep_speed`` (linear only), stopped once the commanded
+      distance (speed x time, what the base drives) reaches ``creep_distance``, or earlier
+      when a fix shows the robot that far from where it stood.
+    - ``settle``: stopped; ``REST_FIXES`` fixes from frames taken ``SETTLE`` s after the stop
+      give the end position. The displacement is accepted when it is at least half the
+      creep distance and ``NOISE_FACTOR`` times the detection noise: then the heading is its
+      direction (``done``). Otherwise ``failed`` (final: the robot did not move as commanded,
+      or the detector is too noisy; the robot stays stopped until the node is restarted).
+
+    An interruption (stale image, robot not found, old pose: the controller stops the robot)
+    sends a creep or settle back to ``rest``; a new creep checks the floor again from where
+    the robot then stands.
+    """
+
+    REST_FIXES = 3
+    NOISE_FACTOR = 5.0
+    SETTLE = 0.3  # s after the stop before a frame counts as showing the robot at rest
+
+    def __init__(self, cal: Calibration, *, creep_distance: float, creep_speed: float,
+                 robot_radius: float, since: float = -math.inf) -> None:
+        self.cal = cal
+        self.creep_distance = float(creep_distance)
+        self.creep_speed = float(creep_speed)
+        self.robot_radius = float(robot_radius)
+        self.phase = "rest"
+        self.error: str | None = None
+        self.heading: float | None = None
+        self.position: tuple[float, float] | None = None
+        self.creeps = 0
+        self._since = float(since)  # fixes from frames taken before are not counted
+        self._fixes: list[tuple[float, float, float]] = []
+        self._start: tuple[float, float] | None = None
+        self._noise = 0.0
+        self._t_creep = 0.0
+        self._t_stop = 0.0
+
+    @staticmethod
+    def _mean(fixes: list[tuple[float, float, float]]) -> tuple[tuple[float, float], float]:
+        p = np.asarray([f[1:] for f in fixes], dtype=np.float64)
+        m = p.mean(axis=0)
+        return (float(m[0]), float(m[1])), float(np.sqrt(((p - m) ** 2).sum(axis=1).mean()))
+
+    def interrupt(self, now: float) -> None:
+        """The controller stopped the robot for another reason: a creep or settle starts over
+        (from ``rest``, counting only frames taken after ``now`` + SETTLE)."""
+        if self.phase in ("creep", "settle") or (self.phase == "rest" and self._fixes):
+            self.phase, self._fixes, self._since = "rest", [], now + self.SETTLE
+            self.error = None
+
+    def add_fix(self, stamp: float, xy: tuple[float, float]) -> None:
+        """A located position (floor metres) in the frame taken at ``stamp``."""
+        if self.phase in ("rest", "settle") and stamp >= self._since:
+            self._fixes.append((float(stamp), float(xy[0]), float(xy[1])))
+            del self._fixes[:-self.REST_FIXES]
+        elif self.phase == "creep" and stamp > self._t_creep and self._start is not None:
+            if math.hypot(xy[0] - self._start[0], xy[1] - self._start[1]) >= \
+                    self.creep_distance:
+                self._t_creep = -math.inf  # far enough: stop at the next step
+
+    def step(self, now: float) -> float:
+        """The linear speed to command now (m/s; the angular one is always 0); ``phase`` and
+        ``error`` say what it is doing or why it is stopped."""
+        if self.phase == "rest":
+            if len(self._fixes) < self.REST_FIXES:
+                return 0.0
+            start, self._noise = self._mean(self._fixes)
+            blocked = floor_disc_blocked(self.cal, start,
+                                         self.creep_distance + self.robot_radius)
+            if blocked is not None:
+                self.error = (f"heading bootstrap: the robot's heading is unknown (the locator "
+                              f"gives a position only) and the floor within "
+                              f"{self.creep_distance + self.robot_radius:.2f} m of it "
+                              f"(creep_distance + robot_radius) is not free in every "
+                              f"direction: {blocked}; stopped (move the robot into the open, "
+                              "or use ArUco / robot_source:=topic)")
+                return 0.0
+            self.error, self._start = None, start
+            self.phase, self._t_creep, self._fixes = "creep", now, []
+            self.creeps += 1
+        if self.phase == "creep":
+            if self._t_creep != -math.inf and \
+                    (now - self._t_creep) * self.creep_speed < self.creep_distance:
+                return self.creep_speed
+            self.phase, self._t_stop = "settle", now
+            self._since, self._fixes = now + self.SETTLE, []
+            return 0.0
+        if self.phase == "settle":
+            if len(self._fixes) < self.REST_FIXES:
+                return 0.0
+            assert self._start is not None
+            end, noise = self._mean(self._fixes)
+            noise = max(noise, self._noise)
+            dx, dy = end[0] - self._start[0], end[1] - self._start[1]
+            moved = math.hypot(dx, dy)
+            need = max(0.5 * self.creep_distance, self.NOISE_FACTOR * noise)
+            if moved < need:
+                self.phase = "failed"
+                self.error = (f"heading bootstrap: after a straight creep of "
+                              f"{self.creep_distance:g} m commanded the robot was located "
+                              f"only {moved:.3f} m from where it stood (detection noise "
+                              f"{noise:.3f} m; {need:.3f} m needed): heading not accepted; "
+                              "stopped (does the base move? is the detector stable? restart "
+                              "the node to try again)")
+                return 0.0
+            self.heading, self.position, self.phase = math.atan2(dy, dx), end, "done"
+        return 0.0
+
+    @property
+    def done(self) -> bool:
+        """Whether the heading is known."""
+        return self.phase == "done"
 
 
 class LastSeenGoal:
@@ -193,6 +369,11 @@ class TPVController:
         self._sent: deque[tuple[float, float, float]] = deque(maxlen=4096)
         self.track = RobotTrack(max_missed=settings.max_missed_frames)
         self._track_stamp: float | None = None
+        self.bootstrap = self._new_bootstrap()
+        self._heading_known = False  # for a locator without heading: the bootstrap's or track's
+        self._boot_seen: float | None = None
+        self._heading_state: str | None = None
+        self._handover: tuple[float, tuple[float, float, float]] | None = None
         self._logged: str | None = None
         self.plans = 0
         self.state = "idle"
@@ -212,49 +393,96 @@ class TPVController:
             if self._obs is None or obs.stamp >= self._obs.stamp or obs.error is not None:
                 self._obs = obs
 
+    def _new_bootstrap(self, since: float = -math.inf) -> HeadingBootstrap:
+        s = self.settings
+        return HeadingBootstrap(self.cal, creep_distance=s.creep_distance,
+                                creep_speed=s.creep_speed, robot_radius=s.robot_radius,
+                                since=since)
+
     def perceive(self, image: npt.NDArray[np.uint8], stamp: float, locate: Callable[..., Any],
                  goal: Callable[..., Any]) -> Observation:
         """Locate the robot (``locate(image)`` -> RobotDetection) and the goal (``goal(image)``
         -> (x, y, r) pixels, or a floor (x, y) tuple marked by ``goal_floor``) in ``image``;
-        the Observation (with ``error`` for a bad frame, robot not found, goal off the floor)."""
+        the Observation (with ``error`` for a bad frame, robot not found, goal off the floor).
+        A robot located without a heading (a YOLO box) whose heading is not known yet gives
+        ``robot_fix`` (floor x, y) instead of ``robot_floor``: the heading bootstrap's input."""
         from select2plan.perception import GoalNotFound, RobotNotFound
 
         try:
             self.cal.check_image(image, "image")
-            det = self._tracked(locate, image, stamp)
-            if det.floor_xy is not None and det.floor_heading is not None:
-                rf = (float(det.floor_xy[0]), float(det.floor_xy[1]), float(det.floor_heading))
-            else:
-                fx, fy = apply_homography(self.cal.homography, [[det.x, det.y]])[0]
-                if det.heading is None:
-                    raise InputError("robot: the locator gives no heading (use ArUco, or "
-                                     "robot_source:=topic)")
-                rf = (float(fx), float(fy), floor_heading(self.cal, (det.x, det.y),
-                                                          det.heading))
+            det, heading = self._tracked(locate, image, stamp)
+            assert det.floor_xy is not None
+            fx, fy = float(det.floor_xy[0]), float(det.floor_xy[1])
             gpx, gfl = goal(image)
             self.check_goal(gpx)
         except (RobotNotFound, GoalNotFound, InputError) as e:
             return Observation(stamp=stamp, error=str(e))
+        if heading is None:
+            return Observation(stamp=stamp, image=image, robot_px=(float(det.x), float(det.y)),
+                               robot_fix=(fx, fy), goal_px=gpx, goal_floor=gfl)
         return Observation(stamp=stamp, image=image, robot_px=(float(det.x), float(det.y)),
-                           robot_floor=rf, goal_px=gpx, goal_floor=gfl)
+                           robot_floor=(fx, fy, float(heading)), goal_px=gpx, goal_floor=gfl)
+
+    def _on_floor(self, det: Any) -> Any:
+        """``det`` with its floor position (and heading, when it has one) through the
+        calibration's homography when the locator gave pixels only. A box's bottom-centre is
+        the near edge of a round robot's footprint as the camera sees it: its centre is put
+        ``robot_radius`` beyond, away from the camera (the floor direction of the image's up
+        at that pixel)."""
+        import dataclasses
+
+        from select2plan.perception import RobotDetection
+
+        if det.floor_xy is not None and (det.floor_heading is not None or det.heading is None):
+            return det
+        if not isinstance(det, RobotDetection):
+            raise InputError(f"robot: the locator returned {type(det).__name__} without a "
+                             "floor position, not a RobotDetection")
+        H = self.cal.homography
+        f = apply_homography(H, [[det.x, det.y], [det.x, det.y - 5.0]])
+        fx, fy = float(f[0, 0]), float(f[0, 1])
+        if det.method == "box_bottom" and self.settings.robot_radius > 0:
+            d = f[1] - f[0]
+            n = float(np.hypot(d[0], d[1]))
+            if n > 0 and math.isfinite(n):
+                fx += self.settings.robot_radius * float(d[0]) / n
+                fy += self.settings.robot_radius * float(d[1]) / n
+        fh = None if det.heading is None else floor_heading(self.cal, (det.x, det.y),
+                                                           det.heading)
+        if det.floor_xy is not None:
+            fx, fy = float(det.floor_xy[0]), float(det.floor_xy[1])
+        return dataclasses.replace(det, floor_xy=(fx, fy), floor_heading=fh)
+
+    def _twist_between(self, t0: float, t1: float) -> tuple[float, float] | None:
+        """The mean commanded (v, omega) over [t0, t1] (each command held until the next)."""
+        sent = [c for c in self._sent if c[0] <= t1]
+        if not sent:
+            return None
+        tot = v = w = 0.0
+        for i, (t, cv, cw) in enumerate(sent):
+            a = max(t, t0)
+            b = min(sent[i + 1][0] if i + 1 < len(sent) else t1, t1)
+            if b > a:
+                tot, v, w = tot + (b - a), v + cv * (b - a), w + cw * (b - a)
+        if tot <= 0:
+            return sent[-1][1], sent[-1][2]
+        return v / tot, w / tot
 
     def _tracked(self, locate: Callable[..., Any], image: npt.NDArray[np.uint8],
-                 stamp: float) -> Any:
-        """``locate(image)`` through the robot track (:class:`RobotTrack`, moved by the
-        commanded twist): a frame where the robot is not found is bridged by the track's
-        prediction (``source="tracked"``) for up to ``max_missed_frames`` frames in a row;
-        after that, or before the robot was ever found, the locator's RobotNotFound."""
+                 stamp: float) -> tuple[Any, float | None]:
+        """``locate(image)`` on the floor (:meth:`_on_floor`) through the robot track
+        (:class:`RobotTrack`, moved by the twist commanded since the last frame) and the
+        floor heading to use (None: not known, the bootstrap's case). A frame where the robot
+        is not found is bridged by the track's prediction (``source="tracked"``) for up to
+        ``max_missed_frames`` frames in a row, once the heading is known; after that, or
+        before the robot was ever found, the locator's RobotNotFound."""
         from select2plan.perception import RobotDetection, RobotNotFound
 
-        dt = (stamp - self._track_stamp) if self._track_stamp is not None else 0.0
-        if not dt > 0:
-            dt = 1.0 / self.settings.control_rate
-        self._track_stamp = stamp
-        twist = (self._sent[-1][1], self._sent[-1][2]) if self._sent else None
         try:
             det = locate(image)
         except RobotNotFound as e:
-            st = self.track.update(None, dt, twist=twist)
+            with self._lock:
+                st = self._track_update(None, stamp)
             if st.lost or st.xy is None or st.units != "m" or st.heading is None:
                 raise RobotNotFound(f"{e} (the track does not bridge it: "
                                     f"{st.missed} frame(s) missed)") from None
@@ -262,10 +490,26 @@ class TPVController:
             px, py = apply_homography(np.linalg.inv(self.cal.homography), [[fx, fy]])[0]
             return RobotDetection(x=float(px), y=float(py), heading=None, confidence=0.0,
                                   source="tracked", method="floor_contact",
-                                  floor_xy=(fx, fy), floor_heading=st.heading)
-        if isinstance(det, RobotDetection):
-            self.track.update(det, dt, twist=twist)
-        return det  # a detection is used as it is; the track only bridges the misses
+                                  floor_xy=(fx, fy), floor_heading=st.heading), st.heading
+        det = self._on_floor(det)
+        with self._lock:
+            if det.floor_heading is not None:
+                if isinstance(det, RobotDetection):
+                    self._track_update(det, stamp)
+                return det, det.floor_heading  # a detection is used as it is
+            if self.track.lost:  # a new track: a heading-less locator must learn it again
+                self._heading_known = False
+            st = self._track_update(det, stamp)
+            return det, (st.heading if self._heading_known else None)
+
+    def _track_update(self, det: Any, stamp: float) -> Any:
+        """One frame into the robot track, with the twist commanded since the last frame."""
+        dt = (stamp - self._track_stamp) if self._track_stamp is not None else 0.0
+        if not dt > 0:
+            dt = 1.0 / self.settings.control_rate
+        twist = self._twist_between(stamp - dt, stamp)
+        self._track_stamp = stamp
+        return self.track.update(det, dt, twist=twist)
 
     def check_goal(self, goal_px: tuple[float, float, float]) -> None:
         """InputError unless the goal pixel is inside the frame and on the floor mask."""
@@ -304,6 +548,7 @@ class TPVController:
             return self._stop("idle", None)
         if now - self._last_image > s.image_timeout:
             self._tracker = None
+            self.bootstrap.interrupt(now)
             return self._stop("idle", f"image: none for more than image_timeout "
                               f"({s.image_timeout:g} s): stopped")
         obs = self._obs
@@ -311,15 +556,50 @@ class TPVController:
             return self._stop("idle", None)
         if obs.error is not None:
             self._tracker = None
+            self.bootstrap.interrupt(now)
             return self._stop("failed", obs.error)
-        assert obs.robot_floor is not None and obs.goal_floor is not None
+        assert obs.goal_floor is not None
         if now - obs.stamp > s.pose_timeout:
             self._tracker = None
+            self.bootstrap.interrupt(now)
             return self._stop("idle", f"robot_pose: not located for more than pose_timeout "
                               f"({s.pose_timeout:g} s): stopped")
-        pose = self._propagate(obs.robot_floor, obs.stamp, now)
-        self.pose = pose
         gx, gy = obs.goal_floor
+        robot_floor = obs.robot_floor
+        if robot_floor is None and self._handover is not None and self._heading_known \
+                and obs.stamp <= self._handover[0]:
+            robot_floor = self._handover[1]  # the frame the bootstrap ended on
+        if robot_floor is None:  # no heading yet: the bootstrap drives, never the tracker
+            assert obs.robot_fix is not None
+            self._tracker = None
+            fix = obs.robot_fix
+            if math.hypot(fix[0] - gx, fix[1] - gy) <= s.goal_tolerance:
+                self.bootstrap.interrupt(now)
+                return self._stop("reached")
+            if self.bootstrap.done:  # the heading was lost since: learn it again
+                self.bootstrap = self._new_bootstrap(since=obs.stamp)
+            boot = self.bootstrap
+            if obs.stamp != self._boot_seen:
+                self._boot_seen = obs.stamp
+                boot.add_fix(obs.stamp, fix)
+            self.pose = None
+            v = boot.step(now)
+            self._heading_state = boot.phase
+            if not boot.done:
+                if boot.error is not None:
+                    return self._stop("failed", boot.error)
+                return Command(v, 0.0, "bootstrapping", None)
+            assert boot.heading is not None and boot.position is not None
+            if not self.track.lost:
+                self.track.set_heading(boot.heading)
+            self._heading_known = True
+            self._log(f"heading bootstrap: heading {math.degrees(boot.heading):.1f} deg "
+                      f"from a creep of {s.creep_distance:g} m; tracking")
+            robot_floor = (boot.position[0], boot.position[1], boot.heading)
+            self._handover = (obs.stamp, robot_floor)
+        self._heading_state = "known"
+        pose = self._propagate(robot_floor, obs.stamp, now)
+        self.pose = pose
         if math.hypot(pose[0] - gx, pose[1] - gy) <= s.goal_tolerance:
             self._tracker = None
             return self._stop("reached")
@@ -436,12 +716,15 @@ class TPVController:
         return self._pending is not None and not self._pending.done()
 
     def status_json(self) -> str:
-        """The ``status`` message: state, labels, error, pose, plans so far."""
+        """The ``status`` message: state, labels, error, pose, plans so far, and the heading
+        heading: "known", or the bootstrap's phase (rest | creep | settle | failed), or None
+        before the robot was located."""
         pose = None if self.pose is None else [round(v, 4) for v in self.pose]
         return json.dumps({"state": self.state, "labels": list(self._labels),
                            "error": self.error, "pose": pose, "plans": self.plans,
-                           "planning": self.planning})
+                           "planning": self.planning,
+                           "heading": self._heading_state})
 
 
-__all__ = ["STATES", "Command", "ControlSettings", "LastSeenGoal", "Observation", "TPVController",
-           "floor_heading"]
+__all__ = ["STATES", "Command", "ControlSettings", "HeadingBootstrap", "LastSeenGoal",
+           "Observation", "TPVController", "floor_disc_blocked", "floor_heading"]
