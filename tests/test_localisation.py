@@ -539,3 +539,24 @@ def test_plane_warp_is_the_point_by_point_resampling(synthetic_frames):
     b, vb = loc._plane_remap(gray, -1.0, 8.0, res, 300, 320)
     assert va.mean() > 0.2 and (va == vb).mean() > 0.999
     assert np.abs(a - b)[va & vb].max() < 0.5
+
+
+def test_track_turning_in_place_keeps_the_twist_heading_not_the_noise():
+    """Turning in place (v = 0) with jittering detections: the heading follows the commanded
+    omega; the velocity the noise gives the filter is not taken for the direction of motion."""
+    from select2plan.perception import RobotDetection, RobotTrack
+
+    rng = np.random.default_rng(0)
+    tr = RobotTrack(meas_std=0.02)
+    det = lambda x, y: RobotDetection(x=0.0, y=0.0, heading=None, confidence=1.0,  # noqa: E731
+                                      source="yolo", floor_xy=(x, y))
+    tr.update(det(1.0, 1.0), 0.5)
+    tr.set_heading(0.0)
+    for _ in range(8):  # 8 x 0.5 s at 0.25 rad/s: 1 rad, while the box jitters by 3 cm
+        st = tr.update(det(1.0 + rng.normal(0, 0.03), 1.0 + rng.normal(0, 0.03)), 0.5,
+                       twist=(0.0, 0.25))
+    assert st.heading == pytest.approx(1.0, abs=1e-6)
+    with pytest.raises(InputError, match="heading"):
+        tr.set_heading(float("nan"))
+    with pytest.raises(InputError, match="no track"):
+        RobotTrack().set_heading(0.0)

@@ -5,7 +5,8 @@ pose through missed detections for a bounded number of frames and says when the 
 i.e. a camera model placed them, else pixels) with a constant-velocity model, or, when the
 caller gives the commanded twist ``(v, omega)`` (metres/s, rad/s, floor frame), moves the
 prediction with it. The heading is taken from the detection when it has one, else from the
-track's velocity once the robot has moved (a YOLO box gives no heading). Missed frames are
+track's velocity once the robot has moved (a YOLO box gives no heading; with a twist, only
+while it drives forward at ``min_speed`` or more). Missed frames are
 predicted and returned with ``source="tracked"``; after ``max_missed`` of them in a row the
 track is lost (:attr:`TrackState.lost`) and restarts at the next detection.
 """
@@ -131,7 +132,10 @@ class RobotTrack:
                 self._P = (np.eye(4) - K @ H) @ self._P
                 if heading is not None:
                     self._heading = heading
-                elif math.hypot(self._x[2], self._x[3]) >= self.min_speed:
+                elif math.hypot(self._x[2], self._x[3]) >= self.min_speed and (
+                        twist is None or self._heading is None or twist[0] >= self.min_speed):
+                    # with a twist, only while driving forward: turning in place, the velocity
+                    # is detection noise and the twist alone moves the heading
                     self._heading = math.atan2(self._x[3], self._x[2])
             self.missed = 0
         elif self._x is not None and not self.lost:
