@@ -3,12 +3,13 @@ starts this file under ``unshare --net``): it launches the real ``select2plan ro
 as child processes, watches and feeds them with a probe rclpy node, and prints one JSON object
 (what it saw) as its last stdout line. Every wait is bounded; the children are killed at exit.
 
-Usage: python ros_driver.py SCENARIO WORKDIR  (closed_loop | safety | slow_vlm)
+Usage: python ros_driver.py SCENARIO WORKDIR  (closed_loop | safety | slow_vlm | topics | yolo)
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -32,12 +33,13 @@ CLI = [sys.executable, "-m", "select2plan.cli"]
 class Child:
     """One ``select2plan`` command, its stdout/stderr in WORKDIR/<name>.out|.err."""
 
-    def __init__(self, name: str, args: list[str], work: Path) -> None:
+    def __init__(self, name: str, args: list[str], work: Path, cli: list[str] | None = None,
+                 env: dict[str, str] | None = None) -> None:
         self.name = name
         self.out = work / f"{name}.out"
         self.err = work / f"{name}.err"
-        self.p = subprocess.Popen(CLI + args, cwd=work, stdout=self.out.open("w"),
-                                  stderr=self.err.open("w"))
+        self.p = subprocess.Popen((cli or CLI) + args, cwd=work, stdout=self.out.open("w"),
+                                  stderr=self.err.open("w"), env=env)
 
     def wait(self, timeout: float) -> int | None:
         try:
@@ -384,6 +386,98 @@ def topics(work: Path, probe: Probe, kids: list[Child]) -> dict[str, Any]:
         th.join(5)
 
 
+def yolo(work: Path, probe: Probe, kids: list[Child]) -> dict[str, Any]:
+    """``ros tpv --robot-source yolo`` drives the sim robot to the goal, the heading learned by
+    the bootstrap (tests/yolo_boundary.py: the real CLI, node, ultralytics.YOLO from
+    WORK/robot.pt and YoloLocator; only ``Model.predict`` is a box detector on the image).
+    First, in namespaces /a1 and /a2 (robot_source given as ROS parameters, so the CLI's own
+    check does not see it): weights that do not exist, and ultralytics not importable: each
+    logged once, the robot stopped, the node alive."""
+    here = Path(__file__).parent
+    weights = work / "robot.pt"
+    assert weights.is_file(), "the test saves the untrained YOLO weights first"
+    node = probe.node
+    seen: dict[str, list[Any]] = {"a1_cmd": [], "a2_cmd": [], "a1_st": [], "a2_st": [],
+                                  "sim": []}
+    for ns in ("a1", "a2"):
+        node.create_subscription(Twist, f"/{ns}/cmd_vel", lambda m, ns=ns: seen[f"{ns}_cmd"].append(
+            [m.linear.x, m.angular.z]), 50)
+        node.create_subscription(String, f"/{ns}/status", lambda m, ns=ns: seen[f"{ns}_st"].append(
+            json.loads(m.data)), 50)
+    node.create_subscription(String, "sim/status", lambda m: seen["sim"].append(
+        (time.monotonic(), json.loads(m.data))), 50)
+    t0 = time.monotonic()
+    sim = Child("sim", ["ros", "sim-tpv", "--calibration-out", "CAL", "--exit-on-done",
+                        "--max-time", "170"], work)
+    kids.append(sim)
+    while not (work / "CAL" / "calibration.json").exists():
+        assert time.monotonic() - t0 < 60 and sim.p.poll() is None, "no calibration"
+        time.sleep(0.2)
+    # a fake ultralytics package that cannot be imported, ahead on the path of /a2
+    fake = work / "no_ultralytics" / "ultralytics"
+    fake.mkdir(parents=True, exist_ok=True)
+    (fake / "__init__.py").write_text(
+        "raise ModuleNotFoundError(\"No module named 'ultralytics'\", name='ultralytics')\n")
+    env2 = {**os.environ, "PYTHONPATH": os.pathsep.join(
+        [str(fake.parent), os.environ.get("PYTHONPATH", "")])}
+    base = ["ros", "tpv", "--calibration", "CAL", "--vlm", "geometric", "--ros-args"]
+    a1 = Child("a1", base + ["-r", "__ns:=/a1", "-p", "robot_source:=yolo", "-p",
+                            f"yolo_weights:={work / 'missing.pt'}"], work)
+    a2 = Child("a2", base + ["-r", "__ns:=/a2", "-p", "robot_source:=yolo", "-p",
+                            f"yolo_weights:={weights}"], work, env=env2)
+    kids += [a1, a2]
+    probe.wait_for(lambda: len(seen["a1_st"]) >= 8 and len(seen["a2_st"]) >= 8, 90)
+    time.sleep(2.5)  # a calibration/locator retry (every 2 s) or more
+    res: dict[str, Any] = {"bad": {}}
+    for k, c in (("a1", a1), ("a2", a2)):
+        res["bad"][k] = {"cmds": list(seen[f"{k}_cmd"]), "status": seen[f"{k}_st"][-1:],
+                         "alive": c.p.poll() is None}
+        c.p.send_signal(signal.SIGINT)
+    for k, c in (("a1", a1), ("a2", a2)):
+        res["bad"][k]["rc"] = c.wait(30)
+        res["bad"][k]["stderr"] = c.err.read_text()
+    # the closed loop with the YOLO locator
+    t1 = time.monotonic()
+    tpv = Child("tpv", ["ros", "tpv", "--calibration", "CAL", "--vlm", "geometric",
+                        "--robot-source", "yolo", "--yolo-weights", str(weights),
+                        "--yolo-device", "cpu", "--yolo-imgsz", "320"], work,
+                cli=[sys.executable, str(here / "yolo_boundary.py")],
+                env={**os.environ, "S2P_YOLO_SCENE": "0,0,960,720"})
+    kids.append(tpv)
+    sim_rc = sim.wait(200)
+    res["wall_s"] = round(time.monotonic() - t0, 1)
+    with probe.lock:
+        cmds = [c for c in probe.cmds if c[0] >= t1]
+        status = [(t, s) for t, s in probe.status if t >= t1]
+    first_track = next((t for t, s in status if s["state"] == "tracking"), None)
+    res["states"] = sorted({s["state"] for _, s in status})
+    res["headings"] = sorted({str(s.get("heading")) for _, s in status})
+    res["first_track"] = first_track is not None
+    # what was commanded before the first tracking status: the creep only (and zeros)
+    res["before_track"] = sorted({(v, w) for t, v, w in cmds
+                                  if first_track is None or t < first_track - 0.3})
+    res["moving_cmds"] = sum(1 for c in cmds if _moving(c))
+    # the learned heading against the simulator's: the first status with a known heading,
+    # while the robot stands (planning), and the sim's pose at that time
+    known = next(((t, s) for t, s in status if s.get("heading") == "known" and s.get("pose")),
+                 None)
+    res["heading_check"] = None
+    if known is not None:
+        t_k, s_k = known
+        sim_at = min(seen["sim"], key=lambda ts: abs(ts[0] - t_k), default=None)
+        if sim_at is not None:
+            d = s_k["pose"][2] - sim_at[1]["pose"][2]
+            res["heading_check"] = {"node": s_k["pose"], "sim": sim_at[1]["pose"],
+                                    "err_deg": abs(math.degrees(math.atan2(math.sin(d),
+                                                                           math.cos(d)))),
+                                    "state": s_k["state"]}
+    res["sigint"] = _sigint(tpv, probe)
+    out = sim.out.read_text().strip()
+    res["sim_rc"], res["sim"] = sim_rc, json.loads(out) if out else None
+    res["tpv_err"] = tpv.err.read_text()[-4000:]
+    return res
+
+
 def main() -> int:
     scenario, work = sys.argv[1], Path(sys.argv[2])
     work.mkdir(parents=True, exist_ok=True)
@@ -391,7 +485,7 @@ def main() -> int:
     probe = Probe()
     try:
         res = {"closed_loop": closed_loop, "safety": safety, "slow_vlm": slow_vlm,
-               "topics": topics}[scenario](
+               "topics": topics, "yolo": yolo}[scenario](
             work, probe, kids)
     finally:
         for k in kids:

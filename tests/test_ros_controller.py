@@ -422,3 +422,204 @@ def test_the_robot_track_bridges_a_few_missed_frames_then_stops(world) -> None:
     assert obs.error is not None and "3 frame(s) missed" in obs.error
     with pytest.raises(InputError, match="max_missed_frames"):
         ControlSettings(max_missed_frames=-1)
+
+
+# ---- the heading bootstrap (a locator that gives a position only: a YOLO box) ----------------
+
+
+def _creep_world(boot_or_ctl_step, start, heading, *, moves=True, noise=0.005, seed=0,
+                 steps=400, rate=10.0, camera_every=5):
+    """Drive a unicycle with what ``boot_or_ctl_step(now, fix_or_None)`` commands at ``rate``
+    Hz; every ``camera_every`` steps a fix (the true position + Gaussian ``noise`` m) is
+    given. ``moves=False``: the wheels spin, the robot stays (a blocked base). Returns the
+    commands [(t, v, w)] and the true final pose."""
+    rng = np.random.default_rng(seed)
+    x, y, th = start[0], start[1], heading
+    t, cmds = 1000.0, []
+    for i in range(steps):
+        fix = None
+        if i % camera_every == 0:
+            fix = (t, (x + rng.normal(0, noise), y + rng.normal(0, noise)))
+        v, w = boot_or_ctl_step(t, fix)
+        cmds.append((t, v, w))
+        if moves:
+            x, y, th = x + v / rate * math.cos(th), y + v / rate * math.sin(th), th + w / rate
+        t += 1.0 / rate
+    return cmds, (x, y, th)
+
+
+def test_heading_bootstrap_creeps_on_a_free_floor_and_finds_the_heading(world) -> None:
+    """Free floor around the robot: it stands for three fixes, creeps straight ahead (linear
+    only, creep_speed, at most creep_distance commanded), stops, and the heading is the
+    direction it moved: within a few degrees of the truth (detection noise 5 mm)."""
+    from select2plan.ros.controller import HeadingBootstrap
+
+    scene, frame, cal = world
+    r = frame.robot.floor
+    for truth in (r.theta, 0.3, -2.5):
+        boot = HeadingBootstrap(cal, creep_distance=0.2, creep_speed=0.05, robot_radius=0.2)
+        phases = []
+
+        def step(t, fix, boot=boot, phases=phases):
+            if fix is not None:
+                boot.add_fix(*fix)
+            v = boot.step(t)
+            phases.append(boot.phase)
+            return v, 0.0
+
+        cmds, _ = _creep_world(step, (r.x, r.y), truth)
+        assert boot.done and boot.error is None, (boot.phase, boot.error)
+        err = math.atan2(math.sin(boot.heading - truth), math.cos(boot.heading - truth))
+        assert abs(math.degrees(err)) < 3.0, math.degrees(err)
+        assert [p for i, p in enumerate(phases) if i == 0 or p != phases[i - 1]] == \
+            ["rest", "creep", "settle", "done"]
+        moving = [v for _, v, _ in cmds if v != 0.0]
+        assert set(moving) == {0.05} and all(w == 0.0 for _, _, w in cmds)
+        assert len(moving) * 0.05 / 10.0 <= 0.2 + 1e-9  # never more than creep_distance
+        assert boot.creeps == 1
+
+
+def test_heading_bootstrap_stays_stopped_when_the_floor_around_is_not_free(world) -> None:
+    """Near a wall (the robot fits, but not a creep in every direction): it never moves, the
+    error says where the floor is not free; moved into the open (a person carries it), it
+    checks again and creeps."""
+    from select2plan.ros.controller import HeadingBootstrap, floor_disc_blocked
+
+    scene, frame, cal = world
+    near = (frame.robot.floor.x - 0.4, frame.robot.floor.y)
+    assert floor_disc_blocked(cal, near, 0.2) is None  # the robot itself stands on the floor
+    boot = HeadingBootstrap(cal, creep_distance=0.2, creep_speed=0.05, robot_radius=0.2)
+
+    def step(t, fix):
+        if fix is not None:
+            boot.add_fix(*fix)
+        return boot.step(t), 0.0
+
+    cmds, end = _creep_world(step, near, 0.0, steps=100)
+    assert all(v == 0.0 for _, v, _ in cmds) and boot.phase == "rest" and boot.creeps == 0
+    assert boot.error is not None and "not free in every direction" in boot.error
+    assert "0.40 m" in boot.error and "toward" in boot.error
+    assert math.hypot(end[0] - near[0], end[1] - near[1]) == 0.0
+    cmds, _ = _creep_world(step, (frame.robot.floor.x, frame.robot.floor.y), 0.0, steps=200)
+    assert boot.done and boot.error is None and any(v > 0 for _, v, _ in cmds)
+
+
+def test_heading_bootstrap_refuses_a_displacement_that_is_only_noise(world) -> None:
+    """The base does not move (or the detector jitters more than the robot moves): the
+    displacement after the creep is noise; the heading is not accepted, the robot stays
+    stopped for good, the error says why with the numbers."""
+    from select2plan.ros.controller import HeadingBootstrap
+
+    scene, frame, cal = world
+    r = frame.robot.floor
+    for moves, noise in ((False, 0.01), (True, 0.08)):
+        boot = HeadingBootstrap(cal, creep_distance=0.2, creep_speed=0.05, robot_radius=0.2)
+
+        def step(t, fix, boot=boot):
+            if fix is not None:
+                boot.add_fix(*fix)
+            return boot.step(t), 0.0
+
+        cmds, _ = _creep_world(step, (r.x, r.y), r.theta, moves=moves, noise=noise, seed=3)
+        assert boot.phase == "failed" and boot.heading is None, (moves, noise, boot.phase)
+        assert "heading not accepted" in boot.error and "detection noise" in boot.error
+        last_creep = max(i for i, (_, v, _) in enumerate(cmds) if v != 0.0)
+        assert all(v == 0.0 for _, v, _ in cmds[last_creep + 1:])
+        assert boot.creeps == 1  # a failed bootstrap does not creep again
+
+
+def test_controller_bootstraps_the_heading_of_a_box_locator_before_tracking(world) -> None:
+    """Through the controller, with a locator that gives a box (no heading, as YOLO): the
+    state is 'bootstrapping' and no command turns until the heading is learned; a frame where
+    the robot is not found during the creep stops it and the bootstrap starts over; then the
+    plan is tracked from the learned heading (within a few degrees of the truth)."""
+    from select2plan.envs.tpv.camera import apply_homography
+    from select2plan.perception import RobotDetection, RobotNotFound
+
+    scene, frame, cal = world
+    clock = Clock()
+    ctl, logs = _controller(cal, GeometricPlanner(), clock, max_missed_frames=0)
+    g = frame.goal
+    goal = lambda im: ((g.x, g.y, g.radius), (g.floor_x, g.floor_y))  # noqa: E731
+    Hinv = np.linalg.inv(cal.homography)
+    true = list((frame.robot.floor.x, frame.robot.floor.y, frame.robot.floor.theta))
+    rng = np.random.default_rng(1)
+    hide = {"at": 14}
+
+    def locate(image):
+        hide["at"] -= 1
+        if hide["at"] == 0:
+            raise RobotNotFound("no detection of class_id=0")
+        fx, fy = true[0] + rng.normal(0, 0.004), true[1] + rng.normal(0, 0.004)
+        px, py = apply_homography(Hinv, [[fx, fy]])[0]
+        return RobotDetection(x=float(px), y=float(py), heading=None, confidence=0.9,
+                              source="yolo", method="box_center")
+
+    seen, cmds = [], []
+    for i in range(400):
+        if i % 5 == 0:
+            ctl.frame_received(clock.t)
+            ctl.observe(ctl.perceive(frame.image, clock.t, locate, goal))
+        cmd = ctl.command()
+        seen.append(cmd.state)
+        cmds.append((cmd.v, cmd.omega, cmd.state))
+        if cmd.state == "tracking":
+            break
+        if cmd.state == "planning":
+            _wait(lambda: not ctl.planning)
+        true[0] += cmd.v * 0.1 * math.cos(true[2])
+        true[1] += cmd.v * 0.1 * math.sin(true[2])
+        true[2] += cmd.omega * 0.1
+        clock.t += 0.1
+    assert seen[-1] == "tracking", sorted(set(seen))
+    first_track = seen.index("planning")
+    assert "bootstrapping" in seen[:first_track] and "failed" in seen[:first_track]  # the miss
+    assert all(w == 0.0 and v in (0.0, 0.05) for v, w, _ in cmds[:first_track])
+    assert ctl.bootstrap.creeps == 2  # the creep interrupted by the miss, then a whole one
+    h = ctl.pose[2]
+    err = math.atan2(math.sin(h - true[2]), math.cos(h - true[2]))
+    assert abs(math.degrees(err)) < 5.0, math.degrees(err)
+    assert any("heading bootstrap: heading" in m for m in logs)
+    assert '"heading": "known"' in ctl.status_json()
+
+
+def test_a_box_bottom_is_moved_robot_radius_away_from_the_camera(world) -> None:
+    """A YOLO box's bottom-centre is the near rim of the round robot: the controller puts the
+    robot's centre robot_radius beyond it (the box of the true robot disc, projected by the
+    scene's camera, lands within 3 cm of the true centre; the raw point is ~robot_radius off)."""
+    from select2plan.envs.tpv.camera import apply_homography
+    from select2plan.perception import pose_from_boxes
+
+    scene, frame, cal = world
+    ctl, _ = _controller(cal, GeometricPlanner(), Clock())
+    r = frame.robot.floor
+    pts = [[r.x + 0.2 * math.cos(a), r.y + 0.2 * math.sin(a), z]
+           for a in np.linspace(0, 2 * math.pi, 72, endpoint=False) for z in (0.0, 0.2)]
+    uv, _ = scene.camera.project(pts)
+    box = [*uv.min(axis=0), *uv.max(axis=0)]
+    det = pose_from_boxes([box], [0.9], anchor="bottom")
+    raw = apply_homography(cal.homography, [[det.x, det.y]])[0]
+    assert math.hypot(raw[0] - r.x, raw[1] - r.y) > 0.15
+    fx, fy = ctl._on_floor(det).floor_xy
+    assert math.hypot(fx - r.x, fy - r.y) < 0.03
+    with pytest.raises(InputError, match="creep_speed"):
+        ControlSettings(creep_speed=0.5)
+    with pytest.raises(InputError, match="robot_radius"):
+        ControlSettings(robot_radius=-0.1)
+
+
+def test_heading_bootstrap_waits_for_steady_fixes_before_it_creeps(world) -> None:
+    """Fixes that jump (the robot carried, or a detector jittering by more than the creep
+    could tell apart) do not start a creep: it waits, stopped, and says why."""
+    from select2plan.ros.controller import HeadingBootstrap
+
+    scene, frame, cal = world
+    r = frame.robot.floor
+    boot = HeadingBootstrap(cal, creep_distance=0.2, creep_speed=0.05, robot_radius=0.2)
+    for i, dx in enumerate((0.0, 0.1, 0.0, 0.1, 0.0)):
+        boot.add_fix(1000.0 + i, (r.x + dx, r.y))
+        assert boot.step(1000.0 + i) == 0.0 and boot.phase == "rest"
+    assert "spread" in (boot.error or "") and boot.creeps == 0
+    for i in range(3):
+        boot.add_fix(1010.0 + i, (r.x, r.y))
+    assert boot.step(1013.0) == 0.05 and boot.phase == "creep" and boot.error is None

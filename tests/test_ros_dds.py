@@ -132,3 +132,39 @@ def test_compressed_image_pose_and_goal_topics_twist_stamped_in_a_namespace(tmp_
     assert r["moving"], r
     assert r["frame_ids"] == ["base_link"] and "tracking" in r["states"], r
     assert r["rc"] == 0 and r["cmds_after"] and r["cmds_after"][-1] == [0.0, 0.0], r
+
+
+def test_yolo_robot_source_bootstraps_the_heading_and_reaches_the_goal(tmp_path) -> None:
+    """``ros tpv --robot-source yolo --yolo-weights W.pt`` drives the sim robot of ``ros
+    sim-tpv`` to the goal. W.pt is a real, untrained YOLOv8n the test builds (no download);
+    ultralytics.YOLO loads it and YoloLocator reads real Results/Boxes, but an untrained model
+    detects nothing, so the one replaced piece is ``Model.predict``: tests/yolo_boundary.py
+    answers with the box of the robot found in the image by background subtraction (the
+    image only, no pose from the simulator; a box and no heading, as a YOLO gives). The node
+    logic is not replaced: the heading comes from the bootstrap's creep. Before that, weights
+    that do not exist and ultralytics that cannot be imported (robot_source given as ROS
+    parameters) each stop the robot with one logged error and the node stays alive."""
+    import torch
+    from ultralytics import YOLO
+
+    torch.manual_seed(0)
+    YOLO("yolov8n.yaml").save(str(tmp_path / "robot.pt"))
+    r = run_in_netns("yolo", tmp_path, timeout=330)
+    bad = r["bad"]
+    for k, what in (("a1", "is not an existing file"), ("a2", 'pip install "select2plan[yolo]"')):
+        assert bad[k]["alive"] and bad[k]["rc"] == 0, (k, bad[k])
+        assert _all_zero(bad[k]["cmds"]), (k, bad[k]["cmds"][-5:])
+        assert bad[k]["status"][0]["state"] == "failed", bad[k]["status"]
+        assert what in bad[k]["status"][0]["error"], bad[k]["status"]
+        assert bad[k]["stderr"].count(what) == 1, (k, bad[k]["stderr"])
+    # the closed loop: reached, the heading learned by the creep, no turn before tracking
+    assert r["sim_rc"] == 0, (r["sim"], r["tpv_err"], r["_logs"])
+    assert r["sim"]["reached"] and not r["sim"]["collided"] and r["sim"]["t"] <= 180, r["sim"]
+    assert "bootstrapping" in r["states"] and "tracking" in r["states"], r["states"]
+    assert {"creep", "known"} <= set(r["headings"]), r["headings"]
+    assert r["first_track"] and set(r["before_track"]) <= {(0.0, 0.0), (0.05, 0.0)}, r
+    assert (0.05, 0.0) in r["before_track"], r["before_track"]
+    hc = r["heading_check"]
+    assert hc is not None and hc["err_deg"] < 10.0, hc
+    assert "heading bootstrap: heading" in r["tpv_err"]
+    assert r["sigint"]["rc"] == 0 and _stopped(r["sigint"]["cmds_after"]), r["sigint"]

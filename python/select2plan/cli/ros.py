@@ -5,9 +5,11 @@
 from __future__ import annotations
 
 import argparse
+import math
 from typing import Any
 
 from select2plan.cli._common import (
+    UsageError,
     add_cache_options,
     add_closed_loop_options,
     add_retrieval_options,
@@ -20,8 +22,21 @@ from select2plan.cli._common import (
     positive_int,
     retrieval_config,
     say,
+    unit_interval,
     vlm_config,
 )
+from select2plan.errors import InputError
+
+
+def nonnegative_float(text: str) -> float:
+    """argparse type: a finite float >= 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"must be a number >= 0, got {text}")
+    return value
 
 
 def ros_tpv(args: argparse.Namespace) -> int:
@@ -32,6 +47,18 @@ def ros_tpv(args: argparse.Namespace) -> int:
     from select2plan.ros.tpv_node import NodeOptions, run_tpv_node
 
     rclpy_module()  # the install hint before anything slow
+    if args.robot_source == "yolo":  # what the CLI can tell before ROS starts
+        from pathlib import Path
+
+        from select2plan.perception._common import require
+
+        if not args.yolo_weights:
+            raise UsageError("--yolo-weights: required with --robot-source yolo (a local "
+                             "ultralytics .pt file)")
+        if not Path(args.yolo_weights).is_file():
+            raise InputError(f"--yolo-weights: {args.yolo_weights!r} is not an existing file "
+                             "(local weights only, never downloaded)")
+        require("ultralytics", "the YOLO robot locator (--robot-source yolo)")
     vlm = vlm_config(args)
     retrieval = retrieval_config(args)
     retriever = None
@@ -53,10 +80,17 @@ def ros_tpv(args: argparse.Namespace) -> int:
                                    image_timeout=args.image_timeout,
                                    pose_timeout=args.pose_timeout,
                                    goal_tolerance=args.goal_tolerance,
-                                   max_missed_frames=args.max_missed_frames)
+                                   max_missed_frames=args.max_missed_frames,
+                                   robot_radius=args.robot_radius,
+                                   creep_distance=args.creep_distance,
+                                   creep_speed=args.creep_speed)
         options = NodeOptions(calibration=args.calibration, compressed=args.compressed,
                               twist_stamped=args.twist_stamped, robot_source=args.robot_source,
-                              goal_source=args.goal_source, floor_frame=args.floor_frame)
+                              goal_source=args.goal_source, floor_frame=args.floor_frame,
+                              yolo_weights=args.yolo_weights or "",
+                              yolo_class=args.yolo_class, yolo_conf=args.yolo_conf,
+                              yolo_device=args.yolo_device, yolo_imgsz=args.yolo_imgsz,
+                              yolo_anchor=args.yolo_anchor)
         code = run_tpv_node(options, settings, make_planner, getattr(args, "ros_args", None))
     finally:
         if retriever is not None:
@@ -133,9 +167,34 @@ def add_parsers(sub: Any) -> None:
                    help="subscribe image/compressed (sensor_msgs/CompressedImage)")
     t.add_argument("--twist-stamped", action="store_true",
                    help="publish cmd_vel as geometry_msgs/TwistStamped (recent Nav2)")
-    t.add_argument("--robot-source", choices=("image", "topic"), default="image",
+    t.add_argument("--robot-source", choices=("image", "topic", "yolo"), default="image",
                    help="image: the robot's ArUco marker; topic: robot_pose (PoseStamped, "
-                   "floor frame) (default: image)")
+                   "floor frame); yolo: a YOLO detector (--yolo-weights; the heading is "
+                   "learned by a short straight creep, see --creep-distance) (default: image)")
+    t.add_argument("--yolo-weights", metavar="W.pt",
+                   help="local ultralytics weights of the robot detector (--robot-source yolo)")
+    t.add_argument("--yolo-class", default="",
+                   help="the robot's class: an index or a name of the model (default: any)")
+    t.add_argument("--yolo-conf", type=unit_interval, default=0.25,
+                   help="minimum detection confidence (default: 0.25)")
+    t.add_argument("--yolo-device", default="",
+                   help="torch device for the detector, e.g. cpu, cuda:0 (default: "
+                   "ultralytics' choice)")
+    t.add_argument("--yolo-imgsz", type=positive_int, default=640,
+                   help="detector inference size (default: 640)")
+    t.add_argument("--yolo-anchor", choices=("bottom", "center"), default="bottom",
+                   help="the robot's point of the box: bottom (its centre is put "
+                   "--robot-radius beyond, away from the camera) or center (default: bottom)")
+    t.add_argument("--robot-radius", type=nonnegative_float, default=cs.robot_radius,
+                   help=f"m, the robot's footprint: clearance of the heading bootstrap, "
+                   f"offset of a box bottom (default: {cs.robot_radius:g})")
+    t.add_argument("--creep-distance", type=positive_float, default=cs.creep_distance,
+                   help=f"m, the most the heading bootstrap drives straight ahead, only where "
+                   f"the floor is free that far (+ robot radius) in every direction (default: "
+                   f"{cs.creep_distance:g}, at most 1)")
+    t.add_argument("--creep-speed", type=positive_float, default=cs.creep_speed,
+                   help=f"m/s of the heading bootstrap's creep (default: {cs.creep_speed:g}, "
+                   "at most 0.2)")
     t.add_argument("--goal-source", choices=("image", "topic"), default="image",
                    help="image: the red disc; topic: goal (PointStamped, frame 'pixel' or the "
                    "floor frame) (default: image)")

@@ -190,8 +190,9 @@ class HeadingBootstrap:
     driving it: the rclpy-free state machine of the node (phases ``rest`` -> ``creep`` ->
     ``settle`` -> ``done``, or ``failed``).
 
-    - ``rest``: the robot stands (zero command); ``REST_FIXES`` position fixes taken after it
-      stopped give its position and the detection noise (their RMS spread). It creeps only
+    - ``rest``: the robot stands (zero command); the last ``REST_FIXES`` position fixes taken
+      after it stopped give its position and the detection noise (their RMS spread; it waits,
+      stopped, while that is over ``creep_distance / NOISE_FACTOR``). It creeps only
       when the floor disc of ``creep_distance + robot_radius`` around it is free in EVERY
       direction per the calibration's floor mask (the heading is unknown, so any direction
       may be the one it drives); otherwise it stays stopped, the error names where the floor
@@ -262,6 +263,12 @@ class HeadingBootstrap:
             if len(self._fixes) < self.REST_FIXES:
                 return 0.0
             start, self._noise = self._mean(self._fixes)
+            if self.NOISE_FACTOR * self._noise > self.creep_distance:
+                # not standing still, or a detector too noisy for the creep to tell anything
+                self.error = (f"heading bootstrap: the robot's position fixes at rest spread "
+                              f"{self._noise:.3f} m (more than creep_distance / "
+                              f"{self.NOISE_FACTOR:g}): waiting for steady fixes; stopped")
+                return 0.0
             blocked = floor_disc_blocked(self.cal, start,
                                          self.creep_distance + self.robot_radius)
             if blocked is not None:

@@ -3,7 +3,10 @@
 
 Topics (all relative, so ``__ns:=`` and remapping work): subscribes ``image``
 (``sensor_msgs/Image``; ``image/compressed`` with ``compressed:=true``), ``robot_pose``
-(``geometry_msgs/PoseStamped``, floor frame, with ``robot_source:=topic``), ``goal``
+(``geometry_msgs/PoseStamped``, floor frame, with ``robot_source:=topic``; the robot comes
+from its ArUco marker with ``robot_source:=image``, from a YOLO detector with
+``robot_source:=yolo`` and ``yolo_weights``: then the heading is learned by the controller's
+heading bootstrap), ``goal``
 (``geometry_msgs/PointStamped``, frame ``pixel`` or the floor frame, with ``goal_source:=topic``);
 publishes ``cmd_vel`` (``Twist``, or ``TwistStamped`` with ``twist_stamped:=true``), ``plan``
 (``nav_msgs/Path`` in ``floor_frame``), ``annotated_image`` and ``status`` (``std_msgs/String``,
@@ -47,10 +50,48 @@ class NodeOptions:
     calibration: str = ""
     compressed: bool = False
     twist_stamped: bool = False
-    robot_source: str = "image"   # image (ArUco) | topic (robot_pose)
+    robot_source: str = "image"   # image (ArUco) | topic (robot_pose) | yolo (yolo_weights)
     goal_source: str = "image"    # image (red disc) | topic (goal)
     floor_frame: str = "floor"
     status_period: float = 0.5
+    yolo_weights: str = ""        # local .pt (robot_source:=yolo)
+    yolo_class: str = ""          # the robot's class: index or name; "" = any class
+    yolo_conf: float = 0.25
+    yolo_device: str = ""         # torch device; "" = ultralytics' default
+    yolo_imgsz: int = 640
+    yolo_anchor: str = "bottom"   # bottom (moved robot_radius beyond) | center
+
+
+def make_yolo_locator(o: NodeOptions) -> Any:
+    """The YOLO robot locator the options describe; InputError for missing or unreadable
+    weights, an ImportError naming the ``yolo`` extra without ultralytics."""
+    from pathlib import Path
+
+    from select2plan.perception.yolo import Anchor, YoloLocator
+
+    if not o.yolo_weights:
+        raise InputError("yolo_weights: required with robot_source:=yolo (--yolo-weights "
+                         "W.pt or -p yolo_weights:=W.pt: a local ultralytics .pt file)")
+    if not Path(o.yolo_weights).is_file():
+        raise InputError(f"yolo_weights: {o.yolo_weights!r} is not an existing file (local "
+                         "weights only, never downloaded)")
+    cls: int | str | None = None
+    if o.yolo_class != "":
+        cls = int(o.yolo_class) if o.yolo_class.strip().isdigit() else o.yolo_class
+    anchor: Anchor
+    if o.yolo_anchor == "bottom":
+        anchor = "bottom"
+    elif o.yolo_anchor == "center":
+        anchor = "center"
+    else:
+        raise InputError(f"yolo_anchor: must be 'bottom' or 'center', got {o.yolo_anchor!r}")
+    try:
+        return YoloLocator(o.yolo_weights, class_id=cls, conf=o.yolo_conf,
+                           device=o.yolo_device or None, anchor=anchor, imgsz=o.yolo_imgsz)
+    except ImportError:
+        raise
+    except Exception as e:  # ValueError of the locator, or weights ultralytics cannot read
+        raise InputError(f"yolo_weights: {o.yolo_weights}: {type(e).__name__}: {e}") from e
 
 
 def _ros_time(stamp: Any) -> float:
@@ -109,9 +150,10 @@ def run_tpv_node(options: NodeOptions, settings: ControlSettings,
                 planner = make_planner(cal)
                 ctl = TPVController(cal, planner, settings, clock=now, log=log.error,
                                     on_plan=on_plan)
-                st["locator"] = locator_for(cal)
+                st["locator"] = (make_yolo_locator(options) if options.robot_source == "yolo"
+                                 else locator_for(cal))
                 st["goal"] = LastSeenGoal(lambda image: _detect_goal(image, cal))
-            except InputError as e:
+            except (InputError, ImportError) as e:  # logged once; held stopped, read again
                 st["error"] = str(e)
                 return
             st.update(cal=cal, ctl=ctl, error=None, planner=planner)
@@ -131,7 +173,14 @@ def run_tpv_node(options: NodeOptions, settings: ControlSettings,
                 if pose_topic[0] is None:
                     raise InputError("robot_pose: nothing received yet (robot_source:=topic)")
                 return pose_topic[0]
-            return st["locator"].locate(image)
+            det = st["locator"].locate(image)
+            if options.robot_source == "yolo" and det.heading is not None:
+                # the box track's pixel heading is not used: the controller's heading bootstrap
+                # and robot track (fused with the commanded twist) give it
+                import dataclasses
+
+                det = dataclasses.replace(det, heading=None, source="yolo")
+            return det
 
         def goal(image: Any) -> Any:
             if options.goal_source == "topic":
@@ -297,10 +346,18 @@ def _declare(node: Any, o: NodeOptions, s: ControlSettings) -> tuple[NodeOptions
                        robot_source=str(get("robot_source", o.robot_source)),
                        goal_source=str(get("goal_source", o.goal_source)),
                        floor_frame=str(get("floor_frame", o.floor_frame)),
-                       status_period=float(get("status_period", o.status_period)))
-    for name, v in (("robot_source", opts.robot_source), ("goal_source", opts.goal_source)):
-        if v not in ("image", "topic"):
-            raise InputError(f"{name}: must be 'image' or 'topic', got {v!r}")
+                       status_period=float(get("status_period", o.status_period)),
+                       yolo_weights=str(get("yolo_weights", o.yolo_weights)),
+                       yolo_class=str(get("yolo_class", o.yolo_class)),
+                       yolo_conf=float(get("yolo_conf", float(o.yolo_conf))),
+                       yolo_device=str(get("yolo_device", o.yolo_device)),
+                       yolo_imgsz=int(get("yolo_imgsz", o.yolo_imgsz)),
+                       yolo_anchor=str(get("yolo_anchor", o.yolo_anchor)))
+    if opts.robot_source not in ("image", "topic", "yolo"):
+        raise InputError(f"robot_source: must be 'image', 'topic' or 'yolo', got "
+                         f"{opts.robot_source!r}")
+    if opts.goal_source not in ("image", "topic"):
+        raise InputError(f"goal_source: must be 'image' or 'topic', got {opts.goal_source!r}")
     sets = ControlSettings(control_rate=float(get("control_rate", float(s.control_rate))),
                            replan_after=int(get("replan_after", s.replan_after)),
                            image_timeout=float(get("image_timeout", float(s.image_timeout))),
@@ -309,6 +366,9 @@ def _declare(node: Any, o: NodeOptions, s: ControlSettings) -> tuple[NodeOptions
                            retry_after=float(get("retry_after", float(s.retry_after))),
                            max_missed_frames=int(get("max_missed_frames",
                                                      s.max_missed_frames)),
+                           robot_radius=float(get("robot_radius", float(s.robot_radius))),
+                           creep_distance=float(get("creep_distance", float(s.creep_distance))),
+                           creep_speed=float(get("creep_speed", float(s.creep_speed))),
                            gains=s.gains)
     if not opts.calibration:
         raise InputError("calibration: required (--calibration CAL or -p calibration:=CAL)")
@@ -372,4 +432,4 @@ def _publish_plan(node: Any, plan_pub: Any, ann_pub: Any, plan: Any, wp_floor: A
     ann_pub.publish(msg)
 
 
-__all__ = ["NODE_NAME", "NodeOptions", "run_tpv_node"]
+__all__ = ["NODE_NAME", "NodeOptions", "make_yolo_locator", "run_tpv_node"]
