@@ -623,3 +623,54 @@ def test_heading_bootstrap_waits_for_steady_fixes_before_it_creeps(world) -> Non
     for i in range(3):
         boot.add_fix(1010.0 + i, (r.x, r.y))
     assert boot.step(1013.0) == 0.05 and boot.phase == "creep" and boot.error is None
+
+
+def test_cli_robot_source_yolo_flags_and_early_errors(world, tmp_path, monkeypatch,
+                                                      capsys) -> None:
+    """``--robot-source yolo``: the flags reach the node's options and settings; what the CLI
+    can tell before ROS starts is refused there: no --yolo-weights (usage, exit 2), weights
+    that do not exist (bad input, exit 3), ultralytics not installed (exit 4, the extra);
+    the node's own check (robot_source given with -p) says the same."""
+    import sys
+
+    import select2plan.ros.tpv_node as tpv_node
+    from select2plan.cli import main
+
+    _, _, cal = world
+    cal.save(tmp_path / "CAL")
+    weights = tmp_path / "robot.pt"
+    weights.write_bytes(b"weights")
+    seen: dict = {}
+    monkeypatch.setattr(tpv_node, "run_tpv_node", lambda o, s, mp, ros_args=None: (
+        seen.update(options=o, settings=s), 0)[1])
+    base = ["ros", "tpv", "--calibration", str(tmp_path / "CAL"), "--robot-source", "yolo"]
+    assert main(base + ["--yolo-weights", str(weights), "--yolo-class", "robot", "--yolo-conf",
+                        "0.5", "--yolo-device", "cpu", "--yolo-imgsz", "320", "--yolo-anchor",
+                        "center", "--robot-radius", "0.15", "--creep-distance", "0.25",
+                        "--creep-speed", "0.04"]) == 0
+    o, s = seen["options"], seen["settings"]
+    assert (o.robot_source, o.yolo_weights, o.yolo_class, o.yolo_conf, o.yolo_device,
+            o.yolo_imgsz, o.yolo_anchor) == ("yolo", str(weights), "robot", 0.5, "cpu", 320,
+                                             "center")
+    assert (s.robot_radius, s.creep_distance, s.creep_speed) == (0.15, 0.25, 0.04)
+    capsys.readouterr()
+    assert main(base) == 2
+    assert "--yolo-weights: required with --robot-source yolo" in capsys.readouterr().err
+    assert main(base + ["--yolo-weights", str(tmp_path / "none.pt")]) == 3
+    assert "none.pt' is not an existing file" in capsys.readouterr().err
+    monkeypatch.setitem(sys.modules, "ultralytics", None)
+    assert main(base + ["--yolo-weights", str(weights)]) == 4
+    assert 'select2plan[yolo]' in capsys.readouterr().err
+    # the node's check, for robot_source:=yolo given as a ROS parameter
+    with pytest.raises(InputError, match="yolo_weights: required"):
+        tpv_node.make_yolo_locator(tpv_node.NodeOptions(robot_source="yolo"))
+    with pytest.raises(InputError, match="is not an existing file"):
+        tpv_node.make_yolo_locator(tpv_node.NodeOptions(yolo_weights=str(tmp_path / "x.pt")))
+    with pytest.raises(InputError, match="yolo_anchor"):
+        tpv_node.make_yolo_locator(tpv_node.NodeOptions(yolo_weights=str(weights),
+                                                        yolo_anchor="top"))
+    with pytest.raises(ImportError, match=r"select2plan\[yolo\]"):
+        tpv_node.make_yolo_locator(tpv_node.NodeOptions(yolo_weights=str(weights)))
+    monkeypatch.delitem(sys.modules, "ultralytics")
+    with pytest.raises(InputError, match="yolo_weights: .*robot.pt"):  # not a torch file
+        tpv_node.make_yolo_locator(tpv_node.NodeOptions(yolo_weights=str(weights)))
