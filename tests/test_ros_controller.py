@@ -600,8 +600,12 @@ def test_a_box_bottom_is_moved_robot_radius_away_from_the_camera(world) -> None:
     det = pose_from_boxes([box], [0.9], anchor="bottom")
     raw = apply_homography(cal.homography, [[det.x, det.y]])[0]
     assert math.hypot(raw[0] - r.x, raw[1] - r.y) > 0.15
-    fx, fy = ctl._on_floor(det).floor_xy
+    on = ctl._on_floor(det)
+    fx, fy = on.floor_xy
     assert math.hypot(fx - r.x, fy - r.y) < 0.03
+    # its pixel (the planner's robot) is the centre's floor contact: as the scene projects it
+    assert on.method == "floor_contact" and on.heading is None
+    assert math.hypot(on.x - frame.robot.x, on.y - frame.robot.y) < 3.0
     with pytest.raises(InputError, match="creep_speed"):
         ControlSettings(creep_speed=0.5)
     with pytest.raises(InputError, match="robot_radius"):

@@ -448,12 +448,16 @@ class TPVController:
         H = self.cal.homography
         f = apply_homography(H, [[det.x, det.y], [det.x, det.y - 5.0]])
         fx, fy = float(f[0, 0]), float(f[0, 1])
-        if det.method == "box_bottom" and self.settings.robot_radius > 0:
-            d = f[1] - f[0]
-            n = float(np.hypot(d[0], d[1]))
-            if n > 0 and math.isfinite(n):
-                fx += self.settings.robot_radius * float(d[0]) / n
-                fy += self.settings.robot_radius * float(d[1]) / n
+        d = f[1] - f[0]
+        n = float(np.hypot(d[0], d[1]))
+        if det.method == "box_bottom" and det.heading is None and det.floor_xy is None and \
+                self.settings.robot_radius > 0 and n > 0 and math.isfinite(n):
+            fx += self.settings.robot_radius * float(d[0]) / n
+            fy += self.settings.robot_radius * float(d[1]) / n
+            # the detection is now the footprint's centre: its pixel is the planner's robot
+            px, py = apply_homography(np.linalg.inv(H), [[fx, fy]])[0]
+            return dataclasses.replace(det, x=float(px), y=float(py), method="floor_contact",
+                                       floor_xy=(fx, fy), floor_heading=None)
         fh = None if det.heading is None else floor_heading(self.cal, (det.x, det.y),
                                                            det.heading)
         if det.floor_xy is not None:
