@@ -162,9 +162,11 @@ def test_yolo_robot_source_bootstraps_the_heading_and_reaches_the_goal(tmp_path)
     assert r["sim"]["reached"] and not r["sim"]["collided"] and r["sim"]["t"] <= 180, r["sim"]
     assert "bootstrapping" in r["states"] and "tracking" in r["states"], r["states"]
     assert {"creep", "known"} <= set(r["headings"]), r["headings"]
-    assert r["first_track"] and set(r["before_track"]) <= {(0.0, 0.0), (0.05, 0.0)}, r
-    assert (0.05, 0.0) in r["before_track"], r["before_track"]
+    before = {tuple(c) for c in r["before_track"]}
+    assert r["first_track"] and before <= {(0.0, 0.0), (0.05, 0.0)}, r["before_track"]
+    assert (0.05, 0.0) in before, r["before_track"]
     hc = r["heading_check"]
     assert hc is not None and hc["err_deg"] < 10.0, hc
     assert "heading bootstrap: heading" in r["tpv_err"]
     assert r["sigint"]["rc"] == 0 and _stopped(r["sigint"]["cmds_after"]), r["sigint"]
+    print(json.dumps({"sim_t": r["sim"]["t"], "wall_s": r["wall_s"], "heading": hc}))
