@@ -440,6 +440,54 @@ def test_fallback_plans_from_behind_furniture_with_the_camera_model():
     assert new.reached and not new.collided, new.stop_reason
 
 
+def test_fallback_takes_a_longer_straight_edge_where_the_rings_are_sparse():
+    """Seed 26, pair 1: the robot stands behind a chair at the far side of the image, where the
+    rings are 0.8 m apart; every ring-by-ring edge from it crosses the chair's silhouette
+    (hidden floor), though the camera shows a way round. The fallback stopped there with no
+    labels; it now tries edges up to ``far_neighbour`` ring spacings, under the same clearance
+    tests, and reaches the goal without a collision."""
+    f, sc = _seeded_pair(26, 1)
+    goal = (f.goal.floor_x, f.goal.floor_y)
+    old = run_closed_loop(sc, f.robot.floor, goal,
+                          GeometricPlanner(keypoints=f.keypoint_params, far_neighbour=None),
+                          params=f.keypoint_params, keep_frames=False)
+    assert not old.reached and not old.plans
+    assert old.stop_reason == "the planner returned no labels"
+    new = run_closed_loop(sc, f.robot.floor, goal, GeometricPlanner(keypoints=f.keypoint_params),
+                          params=f.keypoint_params, keep_frames=False)
+    assert new.reached and not new.collided, new.stop_reason
+
+
+def test_fallback_rejects_a_far_neighbour_not_above_the_neighbour():
+    """``far_neighbour`` must be None or a finite number of ring spacings above
+    ``neighbour``: an InputError naming it."""
+    from select2plan.errors import InputError
+
+    for bad in (2.5, 1.0, float("nan"), float("inf")):
+        with pytest.raises(InputError, match="far_neighbour"):
+            GeometricPlanner(neighbour=2.5, far_neighbour=bad)
+    assert GeometricPlanner(far_neighbour=None).far_neighbour is None
+
+
+def test_bench_seen_reachable_tells_shown_floor_from_hidden_floor(monkeypatch):
+    """benches/closed_loop.py's classification: seed 18 pair 3 is reachable only through floor
+    hidden behind furniture (not seen-reachable); seed 26 pair 1 has a way over shown floor."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benches" / "closed_loop.py"
+    spec = importlib.util.spec_from_file_location("closed_loop_bench", path)
+    assert spec is not None and spec.loader is not None
+    bench = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, spec.name, bench)  # its dataclass looks itself up there
+    spec.loader.exec_module(bench)
+    f, sc = _seeded_pair(18, 3)
+    assert not bench.seen_reachable(sc, f)
+    f, sc = _seeded_pair(26, 1)
+    assert bench.seen_reachable(sc, f)
+
+
 def test_fallback_without_a_camera_model_sees_the_mask_alone():
     """A frame without a camera model (or ``furniture_band=None``) keeps the mask-only
     behaviour; with the model the fallback sees more floor than the mask, never less."""

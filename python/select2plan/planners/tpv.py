@@ -9,6 +9,7 @@ validated :class:`Plan` (labels, pixel path, dangerous labels, explanation, usag
 from __future__ import annotations
 
 import json
+import math
 import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
@@ -127,8 +128,11 @@ class GeometricPlanner:
     along it, and the cost-to-go (``select2plan.geodesic_distance``, computed once per frame)
     keeps it too. Without one the same tests use ``danger_px`` pixels. Where no chain gets
     nearer the goal, the search is tried again at each of ``fallback_ratios`` of that clearance
-    (0.8 of 0.25 m is the synthetic robot's radius). The chain search is the one the synthetic
-    ground truth uses (:func:`select2plan.keypoints.best_chain`).
+    (0.8 of 0.25 m is the synthetic robot's radius). Where none does at any of them, the search
+    is tried again with edges up to ``far_neighbour`` ring spacings (straight shots past a
+    passage the ring-by-ring edges cannot follow where the keypoints are sparse: the far side
+    of a perspective image; same clearance tests; None: no second radius). The chain search is
+    the one the synthetic ground truth uses (:func:`select2plan.keypoints.best_chain`).
 
     The mask counts floor hidden behind furniture (occlusion shadows) as obstacle. With the
     frame's camera model (``TPVInput.camera_model``) and ``furniture_band`` (default
@@ -144,11 +148,16 @@ class GeometricPlanner:
     def __init__(self, *, keypoints: KeypointParams | None = None, danger_px: float = 14.0,
                  clearance_m: float = 0.25, fallback_ratios: tuple[float, ...] = (0.8,),
                  neighbour: float = 2.5, horizon: int = 4,
+                 far_neighbour: float | None = 4.0,
                  furniture_band: tuple[float, float] | None = FURNITURE_BAND) -> None:
         if not (danger_px >= 0 and clearance_m >= 0 and all(0 < r <= 1 for r in fallback_ratios)
                 and neighbour > 0 and horizon >= 1):
             raise ValueError("danger_px >= 0, clearance_m >= 0, fallback_ratios in (0, 1], "
                              "neighbour > 0 and horizon >= 1 are required")
+        if far_neighbour is not None and not (math.isfinite(far_neighbour)
+                                              and far_neighbour > neighbour):
+            raise InputError(f"far_neighbour: expected None or a number of ring spacings above "
+                             f"neighbour ({neighbour}), got {far_neighbour}")
         if furniture_band is not None and not (0 < furniture_band[0] <= furniture_band[1]):
             raise InputError(f"furniture_band: expected 0 < low <= high (metres) or None, got "
                              f"{furniture_band}")
@@ -157,6 +166,7 @@ class GeometricPlanner:
         self.clearance_m = clearance_m
         self.fallback_ratios = tuple(float(r) for r in fallback_ratios)
         self.neighbour = neighbour
+        self.far_neighbour = far_neighbour
         self.horizon = horizon
         self.furniture_band = furniture_band
 
@@ -197,9 +207,12 @@ class GeometricPlanner:
         used = full
         # the mask over-states obstacles (occlusion makes furniture look bigger): where nothing
         # gets nearer at the full clearance, try the smaller ones
-        for clear in dict.fromkeys((full, *(full * r for r in self.fallback_ratios))):
+        # ... and where no ring-by-ring chain does at any of them, longer straight edges
+        tries = [(n, c) for n in (self.neighbour, self.far_neighbour) if n is not None
+                 for c in dict.fromkeys((full, *(full * r for r in self.fallback_ratios)))]
+        for neighbour, clear in tries:
             choice, reached = self._search(seen, pts, layout, floor_pts, clear_at, kp_clear,
-                                           clear, goal, goal_floor, H, spacing)
+                                           clear, goal, goal_floor, H, neighbour * spacing)
             used = clear
             if choice.end is not None:
                 labels = [int(kp.labels[v - 1]) for v in choice.nodes][: self.horizon]
@@ -219,12 +232,11 @@ class GeometricPlanner:
                 clear_at: Callable[[npt.NDArray[np.float64]], npt.NDArray[np.float64]],
                 kp_clear: npt.NDArray[np.float64], clear: float, goal: tuple[float, float],
                 goal_floor: npt.NDArray[np.float64], H: npt.NDArray[np.float64] | None,
-                spacing: float) -> tuple[ChainChoice, bool]:
-        """The keypoint graph at one clearance and its best chain; whether any keypoint is
-        reachable."""
+                radius: float) -> tuple[ChainChoice, bool]:
+        """The keypoint graph at one clearance (edges up to ``radius`` in the layout's units)
+        and its best chain; whether any keypoint is reachable."""
         n = len(pts)
         node_ok = np.concatenate([[True], kp_clear >= clear])
-        radius = self.neighbour * spacing
         robot_clear = float(clear_at(pts[:1])[0])
         body = (self.clearance_m if H is not None else self.danger_px) * min(
             (1.0, *self.fallback_ratios))
