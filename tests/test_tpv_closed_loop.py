@@ -440,6 +440,27 @@ def test_fallback_plans_from_behind_furniture_with_the_camera_model():
     assert new.reached and not new.collided, new.stop_reason
 
 
+def test_oracle_leaves_a_ring_by_ring_dead_end_with_a_longer_edge():
+    """Seed 38, pair 0 (a fresh seed): after a few plans the oracle stood where no
+    ring-by-ring chain gets nearer the goal at either clearance and stopped 2.3 m short; it
+    now tries edges up to ``far_rings`` ring spacings (the world's clearance tests) and
+    reaches the goal without a collision."""
+    f, sc = _seeded_pair(38, 0)
+    goal = (f.goal.floor_x, f.goal.floor_y)
+    old = run_closed_loop(sc, f.robot.floor, goal,
+                          OracleTPVPlanner(sc, params=f.keypoint_params, far_rings=None),
+                          params=f.keypoint_params, keep_frames=False)
+    assert not old.reached and old.stop_reason == "the planner returned no labels"
+    new = run_closed_loop(sc, f.robot.floor, goal, OracleTPVPlanner(sc, params=f.keypoint_params),
+                          params=f.keypoint_params, keep_frames=False)
+    assert new.reached and not new.collided, new.stop_reason
+    from select2plan.errors import InputError
+
+    for bad in (2.5, float("nan")):
+        with pytest.raises(InputError, match="far_rings"):
+            OracleTPVPlanner(sc, far_rings=bad)
+
+
 def test_fallback_takes_a_longer_straight_edge_where_the_rings_are_sparse():
     """Seed 26, pair 1: the robot stands behind a chair at the far side of the image, where the
     rings are 0.8 m apart; every ring-by-ring edge from it crosses the chair's silhouette
