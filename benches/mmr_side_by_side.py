@@ -135,14 +135,16 @@ def best_of(fns: dict, repeat: int) -> dict[str, float]:
     return best
 
 
-def contenders(e, q, k, lam, idx32, idx16, e_list, lc_mmr: LangChainMMR | None) -> dict:
+def contenders(e, q, k, lam, idx32, idx16, e_list, lc_mmr: LangChainMMR | None,
+               with_numpy: bool = True) -> dict:
     """The functions to time for one (memory, k, lambda) point."""
     fns = {
         "floor": lambda: e @ q,
-        "numpy": lambda: mmr_numpy(e, q, k, lam, normalised=False),
         "s2p_mmr": lambda: select2plan.mmr(e, q, k, lam),
         "idx_f16": lambda: idx16.mmr(q, k, lam),
     }
+    if with_numpy:
+        fns["numpy"] = lambda: mmr_numpy(e, q, k, lam, normalised=False)
     if idx32 is not None:
         fns["idx_f32"] = lambda: idx32.mmr(q, k, lam)
     if e_list is not None and lc_mmr is not None:
@@ -151,7 +153,7 @@ def contenders(e, q, k, lam, idx32, idx16, e_list, lc_mmr: LangChainMMR | None) 
 
 
 def run_grid(memories, ns, ds, ks, lams, repeat_small: int, repeat_large: int, out_rows: list,
-             skip_f32_index_above: int, lc_mmr: LangChainMMR | None):
+             skip_f32_index_above: int, lc_mmr: LangChainMMR | None, with_numpy: bool = True):
     print(f"{'memory':>14} {'N':>8} {'d':>5} {'k':>3} {'lam':>4} | {'floor ms':>8} | passes: "
           f"{'numpy':>7} {'langch':>7} {'s2p.mmr':>7} {'idx f32':>7} {'idx f16':>7} | "
           f"speed-up vs numpy: {'mmr':>6} {'f32':>6} {'f16':>6} {'vs LC':>7}", flush=True)
@@ -163,11 +165,12 @@ def run_grid(memories, ns, ds, ks, lams, repeat_small: int, repeat_large: int, o
         repeat = repeat_small if n <= 100_000 else repeat_large
         for k in ks:
             for lam in lams:
-                fns = contenders(e, q, k, lam, idx32, idx16, e_list, lc_mmr)
+                fns = contenders(e, q, k, lam, idx32, idx16, e_list, lc_mmr, with_numpy)
                 t = best_of(fns, repeat)
                 # Same answer check (exactness is tested in tests/; this guards the bench).
                 ref = select2plan.mmr(e, q, k, lam)[0]
-                agree_np = bool(np.array_equal(mmr_numpy(e, q, k, lam)[0], ref))
+                agree_np = not with_numpy or bool(
+                    np.array_equal(mmr_numpy(e, q, k, lam)[0], ref))
                 agree_32 = idx32 is None or bool(np.array_equal(idx32.mmr(q, k, lam)[0], ref))
                 row = {"memory": memory, "n": n, "d": d, "k": k, "lambda": lam, "times_s": t,
                        "passes": {c: t[c] / t["floor"] for c in t},
@@ -180,13 +183,16 @@ def run_grid(memories, ns, ds, ks, lams, repeat_small: int, repeat_large: int, o
 
                 lc = (f"{t['langchain'] / t['s2p_mmr']:6.0f}x" if "langchain" in t
                       else f"{'-':>7}")
-                sp32 = f"{t['numpy'] / t['idx_f32']:6.1f}" if "idx_f32" in t else f"{'-':>6}"
+
+                def speed_up(c, t=t):
+                    return (f"{t['numpy'] / t[c]:6.1f}" if c in t and "numpy" in t
+                            else f"{'-':>6}")
                 print(f"{memory:>14} {n:>8} {d:>5} {k:>3} {lam:>4} | "
                       f"{t['floor'] * 1e3:8.2f} | passes: "
                       f"{fmt('numpy')} {fmt('langchain')} {fmt('s2p_mmr')} {fmt('idx_f32')} "
                       f"{fmt('idx_f16')} | speed-up vs numpy: "
-                      f"{t['numpy'] / t['s2p_mmr']:6.1f} {sp32} "
-                      f"{t['numpy'] / t['idx_f16']:6.1f} {lc}"
+                      f"{speed_up('s2p_mmr')} {speed_up('idx_f32')} "
+                      f"{speed_up('idx_f16')} {lc}"
                       + ("" if agree_np and agree_32 else "  (picks differ: near-tie)"),
                       flush=True)
         e = q = idx32 = idx16 = e_list = None
@@ -241,6 +247,9 @@ def main() -> None:
     ap.add_argument("--no-memory-check", action="store_true")
     ap.add_argument("--no-langchain", action="store_true",
                     help="leave out the LangChain contender (no bench extra needed)")
+    ap.add_argument("--no-numpy", action="store_true",
+                    help="leave out the numpy incremental contender and its agreement check "
+                         "(at 1M it takes most of the run's time)")
     a = ap.parse_args()
     lc_mmr = None if a.no_langchain else langchain_mmr()
     if a.quick:
@@ -256,7 +265,7 @@ def main() -> None:
           f"{'yes' if lc_mmr is not None else 'left out (--no-langchain)'}")
     rows: list = []
     run_grid(a.memory, ns, ds, ks, lams, a.repeat, a.repeat_large, rows,
-             skip_f32_index_above=1_000_000, lc_mmr=lc_mmr)
+             skip_f32_index_above=1_000_000, lc_mmr=lc_mmr, with_numpy=not a.no_numpy)
     result = {"rows": rows}
     if not a.no_memory_check:
         n = max(ns)
