@@ -12,8 +12,8 @@
 use crate::error::{CoreError, Result};
 use crate::kernels;
 use crate::mmr::{
-    bad_row, check_common, check_rows, chunk_rows, gidx, in_pool, prepare_query, score, Engine,
-    Metric, Rows, Selection, Slot, Stats,
+    angle_ub, bad_row, check_common, check_rows, chunk_rows, dot_gamma, gidx, in_pool,
+    prepare_query, score, Engine, Groups, Metric, Rows, Selection, Slot, Stats, GROUP,
 };
 use half::f16;
 use rayon::prelude::*;
@@ -117,7 +117,7 @@ struct RowSketch {
 
 /// f64 -> f32 rounded towards +inf.
 #[inline]
-fn up(v: f64) -> f32 {
+pub(crate) fn up(v: f64) -> f32 {
     let f = v as f32;
     if (f as f64) < v {
         f.next_up()
@@ -128,7 +128,7 @@ fn up(v: f64) -> f32 {
 
 /// f64 -> f32 rounded towards -inf.
 #[inline]
-fn down(v: f64) -> f32 {
+pub(crate) fn down(v: f64) -> f32 {
     let f = v as f32;
     if (f as f64) > v {
         f.next_down()
@@ -220,6 +220,11 @@ pub struct MemoryIndex {
     sketch: Vec<RowSketch>,
     /// f32 indexes only: an f16 copy of the rows with its bounds, read by the second pass.
     half: Option<(Vec<f16>, Vec<HalfSketch>)>,
+    /// Cosine only: per group of [`GROUP`] consecutive rows, `1 / |centre|` (the centre is the
+    /// group's middle row) and an upper bound of every member's angle to it (see
+    /// [`crate::mmr::Groups`]); empty under `dot`.
+    group_inv: Vec<f64>,
+    group_radius: Vec<f32>,
 }
 
 /// Bound on the rounding error of an f32 dot product of length `dim`, relative to `|a| |b|`.
@@ -345,7 +350,7 @@ impl MemoryIndex {
             DType::F32 => (Store::F32(data), Some((half, half_sk))),
             DType::F16 => (Store::F16(half), None),
         };
-        Ok(MemoryIndex {
+        let mut index = MemoryIndex {
             n,
             dim,
             metric,
@@ -354,7 +359,44 @@ impl MemoryIndex {
             codes,
             sketch,
             half,
-        })
+            group_inv: Vec::new(),
+            group_radius: Vec::new(),
+        };
+        if metric == Metric::Cosine {
+            (index.group_inv, index.group_radius) = index.group_radii();
+        }
+        Ok(index)
+    }
+
+    /// The centre row of group `gi`: its middle row.
+    #[inline]
+    fn group_centre(&self, gi: usize) -> usize {
+        (gi * GROUP + GROUP / 2).min(self.n - 1)
+    }
+
+    /// Per group: `1 / |centre|` and the radius bound `max angle_ub(cos(x, centre))` over its
+    /// rows, from the stored rows (cosines computed as f32 dots and norms, combined in f64).
+    fn group_radii(&self) -> (Vec<f64>, Vec<f32>) {
+        let rows = self.rows();
+        let dim = self.dim;
+        let eta_a = 4.0 * dot_gamma(dim);
+        (0..self.n.div_ceil(GROUP))
+            .into_par_iter()
+            .map_init(
+                || (vec![0f32; dim], vec![0f32; dim]),
+                |(c, x), gi| {
+                    rows.decode_row(self.group_centre(gi), c);
+                    let sc = kernels::dot(c, c) as f64;
+                    let mut rmax = 0f64;
+                    for g in gi * GROUP..((gi + 1) * GROUP).min(self.n) {
+                        rows.decode_row(g, x);
+                        let (d, sx) = kernels::dot_and_sqnorm(x, c);
+                        rmax = rmax.max(angle_ub(d as f64 / (sx as f64 * sc).sqrt(), eta_a));
+                    }
+                    (1.0 / sc.sqrt(), up(rmax))
+                },
+            )
+            .unzip()
     }
 
     /// Number of rows.
@@ -391,7 +433,11 @@ impl MemoryIndex {
         let half = self.half.as_ref().map_or(0, |(h, hs)| {
             h.len() * 2 + hs.len() * std::mem::size_of::<HalfSketch>()
         });
-        rows + half + self.codes.len() + self.sketch.len() * std::mem::size_of::<RowSketch>()
+        rows + half
+            + self.codes.len()
+            + self.sketch.len() * std::mem::size_of::<RowSketch>()
+            + self.group_inv.len() * 8
+            + self.group_radius.len() * 4
     }
 
     /// Row `g` as stored (normalised under cosine), decoded to f32.
@@ -557,6 +603,25 @@ impl MemoryIndex {
                 // Top-k: the sketch's upper bounds order the lazy exact evaluations.
                 eng.keys_from_rel();
             } else {
+                if !self.group_radius.is_empty() {
+                    let centre = (0..self.group_radius.len())
+                        .map(|gi| self.group_centre(gi) as u32)
+                        .collect();
+                    // How far a stored row's norm may be from 1: f32 rounding of the
+                    // normalised row, and for f16 rows also the f16 rounding (2^-11 relative).
+                    let beta = match self.dtype {
+                        DType::F32 => dot_gamma(self.dim),
+                        DType::F16 => 2f64.powi(-10),
+                    };
+                    eng.set_groups(Groups::new(
+                        true,
+                        centre,
+                        self.group_inv.clone(),
+                        self.group_radius.clone(),
+                        self.dim,
+                        beta,
+                    ));
+                }
                 match &self.half {
                     Some(half) => self.second_step_half(&mut eng, half, p1),
                     // f16 storage: one exact pass over it costs no more than a sketch would.

@@ -29,6 +29,7 @@ use crate::kernels;
 use rayon::prelude::*;
 use std::cmp::Ordering;
 use std::collections::BinaryHeap;
+use std::sync::atomic::{AtomicU32, Ordering as AtomicOrdering};
 use std::sync::Mutex;
 
 /// Rows per rayon task in the streaming passes: enough tasks to balance the threads, each big
@@ -304,6 +305,179 @@ pub(crate) fn prepare_query(query: &[f32], dim: usize, metric: Metric) -> Result
     }
 }
 
+/// Rows per group of the group bounds (contiguous positions for `mmr`, contiguous rows for a
+/// [`crate::index::MemoryIndex`]): an episode's consecutive frames fall in a few groups.
+pub(crate) const GROUP: usize = 32;
+
+/// A group whose angular radius exceeds this bounds nothing useful (clustered memories, where
+/// neighbouring rows are unrelated); it is left out and costs nothing after the radius.
+const MAX_RADIUS: f64 = 1.0;
+
+/// `gamma`: a bound, relative to `|a| |b|`, on the rounding error of an f32 dot product of
+/// length `dim` (any summation order: `dim * u / (1 - dim * u)` <= `(dim + 8) * eps`).
+#[inline]
+pub(crate) fn dot_gamma(dim: usize) -> f64 {
+    (dim as f64 + 8.0) * f32::EPSILON as f64
+}
+
+/// An upper bound of the angle between two vectors from their computed cosine `cos` (a dot
+/// product and two norms computed in f32 and combined in f64, within `eta` of the exact cosine).
+#[inline]
+pub(crate) fn angle_ub(cos: f64, eta: f64) -> f64 {
+    (cos - eta).clamp(-1.0, 1.0).acos() + 1e-12
+}
+
+/// A lower bound of the computed similarity of every member of a group of radius `r` to a pick
+/// whose computed cosine to the group's centre is `cos_cp` (see [`Groups`]).
+#[inline]
+pub(crate) fn member_sim_lb(cos_cp: f64, r: f64, eta_a: f64, eta_s: f64) -> f32 {
+    let t = r + angle_ub(cos_cp, eta_a);
+    let l = if t >= std::f64::consts::PI {
+        -1.0
+    } else {
+        t.cos()
+    };
+    crate::index::down(l - 1e-12 - eta_s)
+}
+
+/// An upper bound of the computed similarity of every member of a group of radius `r` to a
+/// pick whose computed cosine to the group's centre is `cos_cp`: `cos(max(0, t(c, p) - r))`
+/// plus the margins.
+#[inline]
+pub(crate) fn member_sim_ub(cos_cp: f64, r: f64, eta_a: f64, eta_s: f64) -> f32 {
+    let t = (cos_cp + eta_a).clamp(-1.0, 1.0).acos() - 1e-12 - r;
+    let u = if t <= 0.0 { 1.0 } else { t.cos() };
+    crate::index::up(u + 1e-12 + eta_s)
+}
+
+/// Group bounds (triangle inequality on the sphere).
+///
+/// For unit directions, angles obey `t(x, p) <= t(x, c) + t(c, p)`, so every row `x` of a group
+/// with centre `c` and angular radius `r >= t(x, c)` has `cos t(x, p) >= cos(min(pi, r + t(c, p)))`.
+/// One dot product of the centre with a pick therefore bounds from below the similarity of the
+/// whole group to it; a row's score with that bound in place of its unseen similarities is an
+/// upper bound of its true score (the score falls as `max sim` grows), so a stale row whose bound
+/// falls below its key is pushed back with the bound, without reading it. Float: the cosines
+/// `t` is taken from are computed (f32 dots, f64 norms) within `eta_a = 4 gamma` of the exact
+/// ones; the engine's own similarities are within `eta_s = 4 gamma + 3 beta` of the exact cosine
+/// (`beta` bounds how far a stored row's norm is from 1: `gamma` for f32 rows, 2^-10 for f16), so
+/// the bound used is `cos(r + t) - eta_s`, rounded down, with margins for f64's `acos`/`cos`.
+pub(crate) struct Groups {
+    /// Groups are by row id (`gidx / GROUP`) instead of by position (`p / GROUP`).
+    pub by_row: bool,
+    /// Per group: its centre's row id, `1 / |centre|` and angular radius (radians, an upper
+    /// bound; above [`MAX_RADIUS`] or NaN: no bound).
+    pub centre: Vec<u32>,
+    pub inv_c: Vec<f64>,
+    pub radius: Vec<f32>,
+    /// Per group, kept up to date lazily: how many picks `lb` covers, and (f32 bits) a lower
+    /// bound of every member's computed similarity to each of them. Atomics: two blocks being
+    /// refreshed in parallel may share a row group (a masked index); both then compute and store
+    /// the same values.
+    pub seen: Vec<AtomicU32>,
+    pub lb: Vec<AtomicU32>,
+    /// Per pick (the first [`MAX_SKIP_PICKS`]), per group (f32 bits): an upper bound of every
+    /// member's computed similarity to the pick (+inf until the group catches up on it).
+    pub ub: Vec<Vec<AtomicU32>>,
+    pub eta_a: f64,
+    pub eta_s: f64,
+}
+
+impl Groups {
+    /// Groups with the given centres and radii, no pick seen yet.
+    pub fn new(
+        by_row: bool,
+        centre: Vec<u32>,
+        inv_c: Vec<f64>,
+        radius: Vec<f32>,
+        dim: usize,
+        beta: f64,
+    ) -> Self {
+        let g = dot_gamma(dim);
+        let n = centre.len();
+        Groups {
+            by_row,
+            centre,
+            inv_c,
+            radius,
+            seen: (0..n).map(|_| AtomicU32::new(0)).collect(),
+            lb: (0..n)
+                .map(|_| AtomicU32::new(f32::NEG_INFINITY.to_bits()))
+                .collect(),
+            ub: Vec::new(),
+            eta_a: 4.0 * g,
+            eta_s: 4.0 * g + 3.0 * beta,
+        }
+    }
+
+    /// Makes room for the bounds of pick `j` (as it is selected).
+    pub fn add_pick(&mut self, j: usize) {
+        let inf = f32::INFINITY.to_bits();
+        while self.ub.len() <= j.min(MAX_SKIP_PICKS - 1) {
+            let fresh = (0..self.radius.len())
+                .map(|_| AtomicU32::new(inf))
+                .collect();
+            self.ub.push(fresh);
+        }
+    }
+
+    /// Whether pick `j`'s similarity to every member of group `gi` is at most `m`.
+    #[inline]
+    pub fn skips(&self, gi: usize, j: usize, m: f32) -> bool {
+        j < self.ub.len() && f32::from_bits(self.ub[j][gi].load(AtomicOrdering::Relaxed)) <= m
+    }
+}
+
+/// Picks with per-group similarity upper bounds (they cost 4 bytes per group each).
+pub(crate) const MAX_SKIP_PICKS: usize = 256;
+
+/// Never skips (see `refresh_slot`).
+#[inline]
+fn no_skip(_: usize, _: f32) -> bool {
+    false
+}
+
+/// An upper bound of the current score of a row (row id `g`, position `p`, state `slot`) from
+/// its group's bound (see [`Groups`]), bringing the group's bound up to date with the picks
+/// first; `None` where the group has no useful bound.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn group_ub<R: Rows>(
+    gr: &Groups,
+    rows: &R,
+    sel_vecs: &[Vec<f32>],
+    sel_inv: &[f64],
+    lambda: f32,
+    g: usize,
+    p: usize,
+    slot: &Slot,
+) -> Option<f32> {
+    let gi = if gr.by_row { g } else { p } / GROUP;
+    let r = gr.radius[gi] as f64;
+    if r.is_nan() || r > MAX_RADIUS {
+        return None;
+    }
+    let nsel = sel_vecs.len();
+    let seen = gr.seen[gi].load(AtomicOrdering::Relaxed) as usize;
+    let mut lb = f32::from_bits(gr.lb[gi].load(AtomicOrdering::Relaxed));
+    if seen < nsel {
+        let c = gr.centre[gi] as usize;
+        for j in seen..nsel {
+            let cos = rows.dot_row(c, &sel_vecs[j]) as f64 * gr.inv_c[gi] * sel_inv[j];
+            lb = lb.max(member_sim_lb(cos, r, gr.eta_a, gr.eta_s));
+            if let Some(ub) = gr.ub.get(j) {
+                ub[gi].store(
+                    member_sim_ub(cos, r, gr.eta_a, gr.eta_s).to_bits(),
+                    AtomicOrdering::Relaxed,
+                );
+            }
+        }
+        gr.lb[gi].store(lb.to_bits(), AtomicOrdering::Relaxed);
+        gr.seen[gi].store(nsel as u32, AtomicOrdering::Relaxed);
+    }
+    Some(score(lambda, slot.rel, slot.maxsim.max(lb), nsel))
+}
+
 /// Per-call buffers, pooled: for a memory of millions of rows, fresh allocations would cost page
 /// faults on every call. Each holds ~24 bytes per candidate row.
 #[derive(Default)]
@@ -363,6 +537,10 @@ pub(crate) struct Engine<'a, R: Rows> {
     /// `keys` (per-position frontier keys).
     pub sc: Scratch,
     pub sel_vecs: Vec<Vec<f32>>,
+    /// `1 / |sel_vecs[j]|` (f64 from an f32 squared norm), for the group bounds.
+    pub sel_inv: Vec<f64>,
+    /// Group bounds, where the caller set them up (cosine, lambda < 1).
+    pub groups: Option<Groups>,
     pub out: Selection,
     pub stats: Stats,
 }
@@ -375,9 +553,15 @@ pub(crate) fn gidx(cand: Option<&[u32]>, p: usize) -> usize {
     }
 }
 
-/// Brings one slot up to date with every selection so far; returns its exact score.
+/// Brings one slot up to date with the selections so far and returns its score: exact when the
+/// slot is caught up on all of them, which it always is unless its score falls below `stop`
+/// first. Then the slot keeps the selections it has seen (`seen`, a prefix) and the score
+/// returned is an upper bound (its max similarity can only grow), as a lazy key needs: the
+/// remaining dot products are left for when (if ever) the slot is back at the top.
+/// `skip(j, m)` true promises that the similarity to selection `j` is at most `m`.
 #[inline]
-fn refresh_slot<R: Rows>(
+#[allow(clippy::too_many_arguments)]
+fn refresh_slot<R: Rows, S: Fn(usize, f32) -> bool>(
     rows: &R,
     g: usize,
     inv: f32,
@@ -385,6 +569,8 @@ fn refresh_slot<R: Rows>(
     lambda: f32,
     sel_vecs: &[Vec<f32>],
     slot: &mut Slot,
+    stop: f32,
+    skip: S,
 ) -> f32 {
     let mut seen = slot.seen as usize;
     if !slot.rel_exact {
@@ -404,22 +590,39 @@ fn refresh_slot<R: Rows>(
         slot.rel_exact = true;
     }
     if lambda < 1.0 {
-        // Two missed selections per read of the row, each dot exactly as `dot_row` computes it.
-        let mut pairs = sel_vecs[seen..].chunks_exact(2);
-        for pair in &mut pairs {
-            let (a, b) = rows.dot_row_pair(g, &pair[0], &pair[1]);
-            let s = (a * inv).max(b * inv);
+        // Two missed selections per read of the row, each dot exactly as `dot_row` computes it;
+        // a selection that `skip` shows cannot raise `maxsim` is not computed (the max is the
+        // same without it).
+        let nsel = sel_vecs.len();
+        let mut pending: Option<usize> = None;
+        for j in seen..nsel {
+            if skip(j, slot.maxsim) {
+                continue;
+            }
+            let Some(a) = pending.take() else {
+                pending = Some(j);
+                continue;
+            };
+            let (x, y) = rows.dot_row_pair(g, &sel_vecs[a], &sel_vecs[j]);
+            let s = (x * inv).max(y * inv);
+            if s > slot.maxsim {
+                slot.maxsim = s;
+            }
+            if j + 1 < nsel {
+                let ub = score(lambda, slot.rel, slot.maxsim, nsel);
+                if ub < stop {
+                    slot.seen = (j + 1) as u32;
+                    return ub;
+                }
+            }
+        }
+        if let Some(a) = pending {
+            let s = rows.dot_row(g, &sel_vecs[a]) * inv;
             if s > slot.maxsim {
                 slot.maxsim = s;
             }
         }
-        if let [v] = pairs.remainder() {
-            let s = rows.dot_row(g, v) * inv;
-            if s > slot.maxsim {
-                slot.maxsim = s;
-            }
-        }
-        slot.seen = sel_vecs.len() as u32;
+        slot.seen = nsel as u32;
     }
     score(lambda, slot.rel, slot.maxsim, sel_vecs.len())
 }
@@ -448,6 +651,8 @@ impl<'a, R: Rows> Engine<'a, R> {
             k,
             sc,
             sel_vecs: Vec::new(),
+            sel_inv: Vec::new(),
+            groups: None,
             out: Selection::default(),
             stats: Stats::default(),
         }
@@ -474,6 +679,14 @@ impl<'a, R: Rows> Engine<'a, R> {
         s.rel_exact && (self.lambda == 1.0 || s.seen as usize == self.sel_vecs.len())
     }
 
+    /// Sets up group bounds (after the picks so far).
+    pub fn set_groups(&mut self, mut groups: Groups) {
+        if let Some(j) = self.sel_vecs.len().checked_sub(1) {
+            groups.add_pick(j);
+        }
+        self.groups = Some(groups);
+    }
+
     /// Adds position `p` to the selection with its score at selection time.
     pub fn select(&mut self, p: usize, score: f32) {
         let g = gidx(self.cand, p);
@@ -486,10 +699,17 @@ impl<'a, R: Rows> Engine<'a, R> {
             if inv != 1.0 {
                 v.iter_mut().for_each(|x| *x *= inv);
             }
+            if let Some(gr) = self.groups.as_mut() {
+                gr.add_pick(self.sel_vecs.len());
+            }
+            let sq = kernels::dot(&v, &v) as f64;
+            self.sel_inv
+                .push(if sq > 0.0 { 1.0 / sq.sqrt() } else { 0.0 });
             self.sel_vecs.push(v);
         } else {
             // Similarities are never needed at lambda = 1; keep the count right.
             self.sel_vecs.push(Vec::new());
+            self.sel_inv.push(0.0);
         }
         self.out.indices.push(g as i64);
         self.out.scores.push(score);
@@ -526,7 +746,17 @@ impl<'a, R: Rows> Engine<'a, R> {
                     } else {
                         inv_norm[p]
                     };
-                    let s = refresh_slot(rows, g, inv, q, lambda, sel_vecs, slot);
+                    let s = refresh_slot(
+                        rows,
+                        g,
+                        inv,
+                        q,
+                        lambda,
+                        sel_vecs,
+                        slot,
+                        f32::NEG_INFINITY,
+                        no_skip,
+                    );
                     *key = s;
                     count += 1;
                     best = best.max(Some(Entry {
@@ -565,7 +795,17 @@ impl<'a, R: Rows> Engine<'a, R> {
                     } else {
                         inv_norm[p]
                     };
-                    *key = refresh_slot(rows, gidx(cand, p), inv, q, lambda, sel_vecs, slot);
+                    *key = refresh_slot(
+                        rows,
+                        gidx(cand, p),
+                        inv,
+                        q,
+                        lambda,
+                        sel_vecs,
+                        slot,
+                        f32::NEG_INFINITY,
+                        no_skip,
+                    );
                 }
             });
         self.stats.full_passes += 1;
@@ -586,144 +826,142 @@ impl<'a, R: Rows> Engine<'a, R> {
             });
     }
 
-    /// The frontier over the current keys: a heap of the most promising few thousand entries;
-    /// the rest (all strictly below `tau`) stay in `keys` until the heap's top falls below `tau`,
-    /// and then come in tier by tier (each four times larger).
-    pub fn frontier(&self) -> Frontier {
-        let mut front = Frontier {
-            heap: BinaryHeap::new(),
-            tau: f32::INFINITY,
-            tier: 4096.max(64 * self.k) / 4,
-            cold_pending: true,
-        };
-        self.refill(&mut front);
-        front
-    }
-
-    /// Moves the next tier of keys (those in `[tau', tau)`) into the heap.
-    fn refill(&self, front: &mut Frontier) {
-        let keys = &self.sc.keys;
-        let cand = self.cand;
-        front.tier = front.tier.saturating_mul(4);
-        let tau = front.tau;
-        let below = |k: f32| k < tau && k != f32::NEG_INFINITY;
-        // The new threshold from an evenly spaced sample of the remaining keys.
-        let step = (keys.len() / 4096).max(1);
-        let new_tau = if keys.len() <= front.tier {
-            f32::NEG_INFINITY
-        } else {
-            let mut sample: Vec<f32> = keys
-                .iter()
-                .step_by(step)
-                .copied()
-                .filter(|&k| below(k))
-                .collect();
-            // The (tier / step)-th largest sampled key: a selection, not a sort (the same value).
-            let at = front.tier / step;
-            if at < sample.len() {
-                *sample.select_nth_unstable_by(at, |a, b| b.total_cmp(a)).1
-            } else {
-                f32::NEG_INFINITY
-            }
-        };
-        let tier: Vec<Entry> = keys
-            .par_iter()
-            .enumerate()
-            .filter(|(_, &k)| below(k) && k >= new_tau)
-            .map(|(p, &k)| Entry {
-                score: k,
-                gidx: gidx(cand, p) as u32,
-                pos: p as u32,
-            })
-            .collect();
-        front.heap.extend(tier);
-        front.tau = new_tau;
-        front.cold_pending = new_tau != f32::NEG_INFINITY;
-    }
-
-    /// The frontier's top, once no key left outside the heap can beat it.
-    fn top(&self, front: &mut Frontier) -> Option<Entry> {
-        while front.cold_pending && front.heap.peek().is_none_or(|e| e.score < front.tau) {
-            self.refill(front);
-        }
-        front.heap.peek().copied()
+    /// The best unselected position of block `b` (positions `b * BLOCK ..`) by key, ties to the
+    /// lowest row id, as a frontier entry.
+    fn block_best(&self, b: usize) -> Option<Entry> {
+        block_best(&self.sc.keys, self.cand, b)
     }
 
     /// Lazy greedy selection from the current keys until `k` picks or no candidates remain.
     ///
-    /// Stale entries at the top are re-evaluated in small parallel batches (doubling while the
-    /// top stays stale); a current entry at the top is the exact argmax and is selected.
+    /// The frontier is a max-heap of blocks of [`BLOCK`] positions, each keyed by its best key
+    /// (a small heap: m / 32 entries). A block at the top whose best row is current holds the
+    /// exact argmax, which is selected. Otherwise the top blocks are popped (a batch, doubling
+    /// while the top stays stale) and their rows whose keys reach the next block's key are
+    /// brought up to date in parallel: first by their group's bound (no read of the row), then,
+    /// if still at or above it, exactly (stopping short once below it); the blocks go back in
+    /// with their new best keys.
     pub fn run_lazy(&mut self) {
-        let mut front = self.frontier();
-        let mut batch: Vec<Entry> = Vec::new();
+        let nb = self.sc.keys.len().div_ceil(BLOCK);
+        let (keys, cand) = (&self.sc.keys, self.cand);
+        let blocks: Vec<Entry> = (0..nb)
+            .into_par_iter()
+            .filter_map(|b| block_best(keys, cand, b))
+            .collect();
+        let mut heap = BinaryHeap::from(blocks);
+        let mut batch: Vec<usize> = Vec::new();
         let mut want = 1usize;
         while self.out.indices.len() < self.k {
             batch.clear();
+            let mut pick = None;
             while batch.len() < want {
-                let Some(top) = self.top(&mut front) else {
+                let Some(&top) = heap.peek() else {
                     break;
                 };
                 if self.is_current(top.pos as usize) {
+                    if batch.is_empty() {
+                        pick = Some(top);
+                    }
                     break;
                 }
-                batch.push(front.heap.pop().expect("peeked"));
+                heap.pop();
+                batch.push(top.pos as usize / BLOCK);
             }
-            if batch.is_empty() {
-                let Some(top) = self.top(&mut front) else {
-                    break;
-                };
-                front.heap.pop();
-                self.select(top.pos as usize, top.score);
+            if let Some(top) = pick {
+                heap.pop();
+                let p = top.pos as usize;
+                self.select(p, top.score);
+                heap.extend(self.block_best(p / BLOCK));
                 want = 1;
                 continue;
             }
-            self.refresh_batch(&mut batch);
-            front.heap.extend(batch.iter().copied());
-            want = (want * 2).min(512);
+            if batch.is_empty() {
+                break;
+            }
+            let next = heap.peek().map_or(f32::NEG_INFINITY, |e| e.score);
+            self.refresh_blocks(&batch, next);
+            heap.extend(batch.iter().filter_map(|&b| self.block_best(b)));
+            want = (want * 2).min(64);
         }
     }
 
-    /// Refreshes the slots of `batch` (distinct positions) in parallel and updates the scores.
-    fn refresh_batch(&mut self, batch: &mut [Entry]) {
-        self.stats.lazy_evals += batch.len();
-        let (rows, q, lambda) = (self.rows, self.q, self.lambda);
-        let sel_vecs = &self.sel_vecs;
-        if batch.len() < PAR_BATCH {
-            // Too little work to pay for waking the other threads.
-            for e in batch.iter_mut() {
-                let p = e.pos as usize;
-                let inv = self.inv(p);
-                let slot = &mut self.sc.slots[p];
-                e.score = refresh_slot(rows, e.gidx as usize, inv, q, lambda, sel_vecs, slot);
+    /// Brings the rows of `blocks` whose keys reach `next` (the best key left in the frontier)
+    /// up to date: by their group's bound where it brings them below their key, else exactly,
+    /// stopping short once below `next` (such a row cannot be picked before that block is looked
+    /// at; see `refresh_slot`). Keys get the new scores (exact or upper bounds).
+    fn refresh_blocks(&mut self, blocks: &[usize], next: f32) {
+        let m = self.sc.keys.len();
+        let mut work: Vec<(usize, Slot, f32)> = Vec::new();
+        for &b in blocks {
+            for p in b * BLOCK..((b + 1) * BLOCK).min(m) {
+                let key = self.sc.keys[p];
+                if key >= next && key != f32::NEG_INFINITY && !self.is_current(p) {
+                    work.push((p, self.sc.slots[p], key));
+                }
             }
-            return;
         }
-        let mut work: Vec<(Entry, Slot, f32)> = batch
-            .iter()
-            .map(|e| (*e, self.sc.slots[e.pos as usize], self.inv(e.pos as usize)))
-            .collect();
-        // Row order: neighbouring rows (one episode's frames) are read from memory together.
-        work.sort_unstable_by_key(|w| w.0.gidx);
-        work.par_iter_mut()
-            .with_min_len(8)
-            .for_each(|(e, slot, inv)| {
-                e.score = refresh_slot(rows, e.gidx as usize, *inv, q, lambda, sel_vecs, slot);
-            });
-        for ((e, slot, _), b) in work.into_iter().zip(batch.iter_mut()) {
-            self.sc.slots[e.pos as usize] = slot;
-            *b = e;
+        let (rows, q, lambda, cand) = (self.rows, self.q, self.lambda, self.cand);
+        let (sel_vecs, sel_inv, groups) = (&self.sel_vecs, &self.sel_inv, self.groups.as_ref());
+        let inv_norm = &self.sc.inv_norm;
+        // Returns 1 where the row was read (0: settled by its group's bound).
+        let one = |(p, slot, key): &mut (usize, Slot, f32)| -> usize {
+            let g = gidx(cand, *p);
+            if let Some(gr) = groups {
+                if let Some(ub) = group_ub(gr, rows, sel_vecs, sel_inv, lambda, g, *p, slot) {
+                    if ub < *key {
+                        *key = ub;
+                        if ub < next {
+                            return 0;
+                        }
+                    }
+                }
+            }
+            let inv = if inv_norm.is_empty() {
+                1.0
+            } else {
+                inv_norm[*p]
+            };
+            *key = match groups {
+                Some(gr) => {
+                    let gi = if gr.by_row { g } else { *p } / GROUP;
+                    let skip = |j: usize, m: f32| gr.skips(gi, j, m);
+                    refresh_slot(rows, g, inv, q, lambda, sel_vecs, slot, next, skip)
+                }
+                None => refresh_slot(rows, g, inv, q, lambda, sel_vecs, slot, next, no_skip),
+            };
+            1
+        };
+        let reads: usize = if work.len() < PAR_BATCH {
+            work.iter_mut().map(one).sum()
+        } else {
+            work.par_iter_mut().with_min_len(8).map(one).sum()
+        };
+        self.stats.lazy_evals += reads;
+        self.stats.group_settled += work.len() - reads;
+        for (p, slot, key) in work {
+            self.sc.slots[p] = slot;
+            self.sc.keys[p] = key;
         }
     }
 }
 
-/// The lazy-greedy priority queue (see [`Engine::frontier`]).
-pub(crate) struct Frontier {
-    heap: BinaryHeap<Entry>,
-    /// Every key not yet in the heap is below `tau`.
-    tau: f32,
-    /// Size of the last tier taken in.
-    tier: usize,
-    cold_pending: bool,
+/// Positions per block of the lazy frontier.
+pub(crate) const BLOCK: usize = 32;
+
+/// See [`Engine::block_best`].
+fn block_best(keys: &[f32], cand: Option<&[u32]>, b: usize) -> Option<Entry> {
+    let end = ((b + 1) * BLOCK).min(keys.len());
+    let mut best: Option<Entry> = None;
+    for (p, &k) in keys.iter().enumerate().take(end).skip(b * BLOCK) {
+        if k != f32::NEG_INFINITY {
+            best = best.max(Some(Entry {
+                score: k,
+                gidx: gidx(cand, p) as u32,
+                pos: p as u32,
+            }));
+        }
+    }
+    best
 }
 
 /// Exact greedy MMR over a row-major `n x dim` f32 matrix, read in place (no copy of it).
@@ -748,6 +986,8 @@ pub fn mmr(
 pub struct Stats {
     pub lazy_evals: usize,
     pub full_passes: usize,
+    /// Stale rows that their group's bound kept below the frontier without a read.
+    pub group_settled: usize,
 }
 
 /// [`mmr`] plus its [`Stats`].
@@ -866,12 +1106,78 @@ fn run_f32(
         // Pass 2 (skipped at lambda = 1, where scores are the relevances).
         if lambda == 1.0 {
             eng.keys_from_rel();
+        } else if cosine {
+            refresh_with_groups(&mut eng, rows);
         } else {
             eng.full_refresh();
         }
         eng.run_lazy();
     }
     Ok(eng.finish())
+}
+
+/// Pass 2 of `mmr` under cosine (one pick so far), fused with the group set-up: each row is read
+/// once for its similarity to the pick and its cosine to its group's centre (the middle position
+/// of its [`GROUP`] positions), which gives the group's angular radius (see [`Groups`]).
+fn refresh_with_groups(eng: &mut Engine<'_, F32Rows<'_>>, rows: &F32Rows<'_>) {
+    let (cand, lambda) = (eng.cand, eng.lambda);
+    let m = eng.sc.slots.len();
+    let ngroups = m.div_ceil(GROUP);
+    let centre: Vec<u32> = (0..ngroups)
+        .map(|gi| gidx(cand, (gi * GROUP + GROUP / 2).min(m - 1)) as u32)
+        .collect();
+    let mut inv_c = vec![0f64; ngroups];
+    let mut radius = vec![0f32; ngroups];
+    let eta_a = 4.0 * dot_gamma(eng.dim);
+    let pick = &eng.sel_vecs[0];
+    let inv_norm = &eng.sc.inv_norm;
+    let per_task = chunk_rows(m).div_ceil(GROUP) * GROUP;
+    eng.sc
+        .slots
+        .par_chunks_mut(per_task)
+        .zip(eng.sc.keys.par_chunks_mut(per_task))
+        .zip(inv_c.par_chunks_mut(per_task / GROUP))
+        .zip(radius.par_chunks_mut(per_task / GROUP))
+        .enumerate()
+        .for_each(|(t, (((slots, keys), inv_c), radius))| {
+            let groups = slots.chunks_mut(GROUP).zip(keys.chunks_mut(GROUP));
+            for (o, ((slots, keys), (ic, rad))) in groups
+                .zip(inv_c.iter_mut().zip(radius.iter_mut()))
+                .enumerate()
+            {
+                let gi = t * per_task / GROUP + o;
+                let c = rows.row(centre[gi] as usize);
+                let icg = 1.0 / (kernels::dot(c, c) as f64).sqrt();
+                *ic = icg;
+                let mut rmax = 0f64;
+                for (j, (slot, key)) in slots.iter_mut().zip(keys.iter_mut()).enumerate() {
+                    if slot.selected {
+                        continue;
+                    }
+                    let p = gi * GROUP + j;
+                    let inv = inv_norm[p];
+                    // `kernels::dot2` rounds the first dot exactly as `refresh_slot`'s `dot`.
+                    let (s, dc) = kernels::dot2(rows.row(gidx(cand, p)), pick, c);
+                    let s = s * inv;
+                    if s > slot.maxsim {
+                        slot.maxsim = s;
+                    }
+                    slot.seen = 1;
+                    *key = score(lambda, slot.rel, slot.maxsim, 1);
+                    rmax = rmax.max(angle_ub(dc as f64 * inv as f64 * icg, eta_a));
+                }
+                *rad = crate::index::up(rmax);
+            }
+        });
+    eng.stats.full_passes += 1;
+    eng.set_groups(Groups::new(
+        false,
+        centre,
+        inv_c,
+        radius,
+        eng.dim,
+        dot_gamma(eng.dim),
+    ));
 }
 
 /// The error for a row whose arithmetic is not finite, naming what is wrong with it.
@@ -888,5 +1194,72 @@ pub(crate) fn bad_row(row: &[f32], g: usize) -> CoreError {
             "embeddings",
             format!("row {g} has values too large for float32 arithmetic (its norm overflows)"),
         ),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// xorshift noise in [-0.5, 0.5).
+    fn noise(seed: u64) -> impl FnMut() -> f32 {
+        let mut st = seed.wrapping_mul(0x9E3779B97F4A7C15) | 1;
+        move || {
+            st ^= st << 13;
+            st ^= st >> 7;
+            st ^= st << 17;
+            (st >> 40) as f32 / (1u64 << 24) as f32 - 0.5
+        }
+    }
+
+    /// The group bound holds for the similarities the engine computes (`mmr`'s: raw rows, a
+    /// normalised pick, times 1/|row|): tight groups (down to exact duplicates), loose ones,
+    /// picks inside, near and far from the group, dimensions 1 to 1024.
+    #[test]
+    fn group_bound_holds_for_computed_similarities() {
+        let mut next = noise(3);
+        let mut checked = 0usize;
+        for &dim in &[1usize, 2, 3, 17, 64, 384, 768, 1024] {
+            let eta = 4.0 * dot_gamma(dim);
+            for &spread in &[0.0f32, 1e-4, 1e-3, 0.01, 0.1, 1.0] {
+                let base: Vec<f32> = (0..dim).map(|_| next()).collect();
+                let rows: Vec<Vec<f32>> = (0..GROUP)
+                    .map(|_| base.iter().map(|b| (b + spread * next()) * 3.0).collect())
+                    .collect();
+                let c = &rows[GROUP / 2];
+                let inv_c = 1.0 / (kernels::dot(c, c) as f64).sqrt();
+                let inv: Vec<f32> = rows
+                    .iter()
+                    .map(|x| 1.0 / kernels::dot(x, x).sqrt())
+                    .collect();
+                let r = rows
+                    .iter()
+                    .zip(&inv)
+                    .map(|(x, &i)| angle_ub(kernels::dot(x, c) as f64 * i as f64 * inv_c, eta))
+                    .fold(0f64, f64::max);
+                for pick in 0..12 {
+                    // Picks: members, perturbed members, and random vectors.
+                    let raw: Vec<f32> = match pick % 3 {
+                        0 => rows[pick % GROUP].clone(),
+                        1 => rows[pick % GROUP]
+                            .iter()
+                            .map(|v| v + 0.05 * next())
+                            .collect(),
+                        _ => (0..dim).map(|_| next()).collect(),
+                    };
+                    let pi = 1.0 / kernels::dot(&raw, &raw).sqrt();
+                    let p: Vec<f32> = raw.iter().map(|v| v * pi).collect();
+                    let inv_p = 1.0 / (kernels::dot(&p, &p) as f64).sqrt();
+                    let cos_cp = kernels::dot(c, &p) as f64 * inv_c * inv_p;
+                    let lb = member_sim_lb(cos_cp, r, eta, eta + 3.0 * dot_gamma(dim));
+                    for (x, &i) in rows.iter().zip(&inv) {
+                        let sim = kernels::dot(x, &p) * i;
+                        assert!(lb <= sim, "dim {dim} spread {spread}: {lb} > {sim}");
+                        checked += 1;
+                    }
+                }
+            }
+        }
+        assert_eq!(checked, 8 * 6 * 12 * GROUP);
     }
 }

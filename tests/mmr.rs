@@ -211,9 +211,10 @@ fn lazy_evaluation_touches_few_rows() {
     let e = clustered(n, dim, 50, 0.3, 21);
     let q = clustered(1, dim, 1, 0.3, 22);
     let (_, stats) = mmr_with_stats(&e, n, dim, &q, 10, 0.5, None, Metric::Cosine).unwrap();
-    // Exactly one full refresh (the pass after the first pick), then lazy steps.
+    // Exactly one full refresh (the pass after the first pick), then lazy steps. (A row whose
+    // catch-up stops short below the frontier is counted again when it is read again.)
     assert_eq!(stats.full_passes, 1, "{stats:?}");
-    assert!(stats.lazy_evals < n / 4, "{stats:?}");
+    assert!(stats.lazy_evals < n / 3, "{stats:?}");
     let idx = MemoryIndex::new(&e, n, dim, Metric::Cosine, DType::F32).unwrap();
     let (_, stats) = idx.mmr_with_stats(&q, 10, 0.5, None).unwrap();
     assert_eq!(stats.full_passes, 0, "{stats:?}");
