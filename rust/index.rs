@@ -387,13 +387,14 @@ impl MemoryIndex {
                 |(c, x), gi| {
                     rows.decode_row(self.group_centre(gi), c);
                     let sc = kernels::dot(c, c) as f64;
-                    let mut rmax = 0f64;
+                    // One `acos` per group, of the smallest cosine (`angle_ub` falls as it grows).
+                    let mut cmin = f64::INFINITY;
                     for g in gi * GROUP..((gi + 1) * GROUP).min(self.n) {
                         rows.decode_row(g, x);
                         let (d, sx) = kernels::dot_and_sqnorm(x, c);
-                        rmax = rmax.max(angle_ub(d as f64 / (sx as f64 * sc).sqrt(), eta_a));
+                        cmin = cmin.min(d as f64 / (sx as f64 * sc).sqrt());
                     }
-                    (1.0 / sc.sqrt(), up(rmax))
+                    (1.0 / sc.sqrt(), up(angle_ub(cmin, eta_a)))
                 },
             )
             .unzip()

@@ -18,7 +18,18 @@
 //!   selections it has not seen yet and pushed back, until the top is current, which is then the
 //!   exact argmax. Usually only a handful of rows are touched per step instead of the whole memory.
 //! * Re-evaluations run in small parallel batches; each one reads a row once and catches it up on
-//!   every selection it missed, so the total work never exceeds the plain incremental algorithm's.
+//!   the selections it missed, so the total work never exceeds the plain incremental algorithm's.
+//!   The frontier is a heap of blocks of 32 positions (keyed by their best key), and a catch-up
+//!   stops once the row's score is below the next block's key (its score is then still an upper
+//!   bound, with the remaining dots left for later).
+//! * **Group bounds** ([`Groups`]), for the episodes of near-duplicate frames a robot's memory is
+//!   made of: rows come in groups of 32 (positions for `mmr`, set up in the refresh pass from
+//!   the same read of each row; rows for a `MemoryIndex`, at build) with a centre and an angular
+//!   radius `r`. By the triangle inequality on the sphere, one dot of the centre with a pick
+//!   bounds the similarity of the whole group to it: `cos(t(c,p) + r) <= cos t(x,p) <=
+//!   cos(max(0, t(c,p) - r))`. The lower bound settles the stale rows of a group a pick has
+//!   knocked down without reading them; the upper bound skips the picks that cannot raise a
+//!   row's `max sim`. Both are rigorous in float (margins in [`Groups`]), so picks are unchanged.
 //!
 //! [`crate::index::MemoryIndex`] replaces the first pass by one over an int8 sketch (a quarter of
 //! the bytes) and, for float32 storage, the second by one over an f16 copy (half), both with
@@ -1149,7 +1160,9 @@ fn refresh_with_groups(eng: &mut Engine<'_, F32Rows<'_>>, rows: &F32Rows<'_>) {
                 let c = rows.row(centre[gi] as usize);
                 let icg = 1.0 / (kernels::dot(c, c) as f64).sqrt();
                 *ic = icg;
-                let mut rmax = 0f64;
+                // The radius is `angle_ub` of the smallest cosine (it falls as the cosine grows):
+                // one `acos` per group.
+                let mut cmin = f64::INFINITY;
                 for (j, (slot, key)) in slots.iter_mut().zip(keys.iter_mut()).enumerate() {
                     if slot.selected {
                         continue;
@@ -1164,9 +1177,13 @@ fn refresh_with_groups(eng: &mut Engine<'_, F32Rows<'_>>, rows: &F32Rows<'_>) {
                     }
                     slot.seen = 1;
                     *key = score(lambda, slot.rel, slot.maxsim, 1);
-                    rmax = rmax.max(angle_ub(dc as f64 * inv as f64 * icg, eta_a));
+                    cmin = cmin.min(dc as f64 * inv as f64 * icg);
                 }
-                *rad = crate::index::up(rmax);
+                *rad = if cmin.is_finite() {
+                    crate::index::up(angle_ub(cmin, eta_a))
+                } else {
+                    0.0
+                };
             }
         });
     eng.stats.full_passes += 1;

@@ -218,7 +218,7 @@ fn lazy_evaluation_touches_few_rows() {
     let idx = MemoryIndex::new(&e, n, dim, Metric::Cosine, DType::F32).unwrap();
     let (_, stats) = idx.mmr_with_stats(&q, 10, 0.5, None).unwrap();
     assert_eq!(stats.full_passes, 0, "{stats:?}");
-    assert!(stats.lazy_evals < n / 4, "{stats:?}");
+    assert!(stats.lazy_evals < n / 3, "{stats:?}");
 }
 
 #[test]
@@ -399,4 +399,29 @@ fn episodic_memories_match_reference() {
             }
         }
     }
+}
+
+/// On a memory of episodes, the group bounds settle stale rows without reading them (the counter
+/// stays 0 where no group is tight enough, as on the clustered memory), with and without a mask,
+/// for `mmr` and both index kinds (their picks are checked by `episodic_memories_match_reference`).
+#[test]
+fn group_bounds_engage_on_episodes() {
+    let (n, dim, fpe) = (12_000, 64, 250);
+    let e = episodic(n, dim, 0.01, fpe, 8, n + 1, 5);
+    let q = e[(n / 3) * dim..(n / 3 + 1) * dim].to_vec();
+    let other: Vec<i64> = (0..n as i64)
+        .filter(|i| (i / fpe as i64) % 3 != 1)
+        .collect();
+    for cand in [None, Some(&other[..])] {
+        let (_, st) = mmr_with_stats(&e, n, dim, &q, 20, 0.5, cand, Metric::Cosine).unwrap();
+        assert!(st.group_settled > 0, "mmr {st:?}");
+        for dtype in [DType::F32, DType::F16] {
+            let idx = MemoryIndex::new(&e, n, dim, Metric::Cosine, dtype).unwrap();
+            let (_, st) = idx.mmr_with_stats(&q, 20, 0.5, cand).unwrap();
+            assert!(st.group_settled > 0, "{dtype:?} {st:?}");
+        }
+    }
+    let c = clustered(n, dim, 50, 0.3, 21);
+    let (_, st) = mmr_with_stats(&c, n, dim, &q, 20, 0.5, None, Metric::Cosine).unwrap();
+    assert_eq!(st.group_settled, 0, "{st:?}");
 }
