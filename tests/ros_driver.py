@@ -176,14 +176,21 @@ def _sigint(child: Child, probe: Probe) -> dict[str, Any]:
     return {"rc": rc, "cmds_after": [[v, w] for _, v, w in after]}
 
 
-def closed_loop(work: Path, probe: Probe, kids: list[Child]) -> dict[str, Any]:
-    t0 = time.monotonic()
+def _start_sim(work: Path, kids: list[Child], t0: float) -> Child:
+    """``ros sim-tpv`` that writes the calibration folder CAL and exits when done; returns once
+    CAL is written (within 60 s of ``t0``)."""
     sim = Child("sim", ["ros", "sim-tpv", "--calibration-out", "CAL", "--exit-on-done",
                         "--max-time", "170"], work)
     kids.append(sim)
     while not (work / "CAL" / "calibration.json").exists():
         assert time.monotonic() - t0 < 60 and sim.p.poll() is None, "no calibration"
         time.sleep(0.2)
+    return sim
+
+
+def closed_loop(work: Path, probe: Probe, kids: list[Child]) -> dict[str, Any]:
+    t0 = time.monotonic()
+    sim = _start_sim(work, kids, t0)
     tpv = Child("tpv", ["ros", "tpv", "--calibration", "CAL", "--vlm", "geometric"], work)
     kids.append(tpv)
     sim_rc = sim.wait(200)
@@ -407,12 +414,7 @@ def yolo(work: Path, probe: Probe, kids: list[Child]) -> dict[str, Any]:
     node.create_subscription(String, "sim/status", lambda m: seen["sim"].append(
         (time.monotonic(), json.loads(m.data))), 50)
     t0 = time.monotonic()
-    sim = Child("sim", ["ros", "sim-tpv", "--calibration-out", "CAL", "--exit-on-done",
-                        "--max-time", "170"], work)
-    kids.append(sim)
-    while not (work / "CAL" / "calibration.json").exists():
-        assert time.monotonic() - t0 < 60 and sim.p.poll() is None, "no calibration"
-        time.sleep(0.2)
+    sim = _start_sim(work, kids, t0)
     # a fake ultralytics package that cannot be imported, ahead on the path of /a2
     fake = work / "no_ultralytics" / "ultralytics"
     fake.mkdir(parents=True, exist_ok=True)

@@ -25,7 +25,6 @@ from select2plan.cli._common import (
     unit_interval,
     vlm_config,
 )
-from select2plan.errors import InputError
 
 
 def nonnegative_float(text: str) -> float:
@@ -48,16 +47,13 @@ def ros_tpv(args: argparse.Namespace) -> int:
 
     rclpy_module()  # the install hint before anything slow
     if args.robot_source == "yolo":  # what the CLI can tell before ROS starts
-        from pathlib import Path
-
         from select2plan.perception._common import require
+        from select2plan.perception.yolo import local_weights
 
         if not args.yolo_weights:
             raise UsageError("--yolo-weights: required with --robot-source yolo (a local "
                              "ultralytics .pt file)")
-        if not Path(args.yolo_weights).is_file():
-            raise InputError(f"--yolo-weights: {args.yolo_weights!r} is not an existing file "
-                             "(local weights only, never downloaded)")
+        local_weights(args.yolo_weights, "--yolo-weights")
         require("ultralytics", "the YOLO robot locator (--robot-source yolo)")
     vlm = vlm_config(args)
     retrieval = retrieval_config(args)

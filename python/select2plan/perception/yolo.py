@@ -18,6 +18,7 @@ from typing import Any, Literal
 import numpy as np
 import numpy.typing as npt
 
+from select2plan.errors import InputError
 from select2plan.perception._common import (
     RobotDetection,
     RobotNotFound,
@@ -94,6 +95,16 @@ def _import_ultralytics() -> Any:
     return require("ultralytics", "the YOLO robot locator")
 
 
+def local_weights(weights: str | Path, option: str) -> Path:
+    """``weights`` as a path to an existing local file, else an InputError naming ``option``
+    (the parameter or flag the user set): YOLO weights are never fetched from a hub."""
+    path = Path(weights)
+    if not path.is_file():
+        raise InputError(f"{option}: {str(weights)!r} is not an existing file (local weights "
+                         "only, never a hub name or a download)")
+    return path
+
+
 class YoloLocator:
     """Find the robot with a YOLO detector loaded from ``weights`` (a local ``.pt`` path).
 
@@ -117,10 +128,7 @@ class YoloLocator:
         track_length: int = 5,
         min_step: float = 4.0,
     ) -> None:
-        path = Path(weights)
-        if not path.is_file():
-            raise ValueError(f"weights: {str(weights)!r} is not an existing file (YoloLocator "
-                             "loads local weights only, never a hub name)")
+        path = local_weights(weights, "weights")
         if not 0.0 <= float(conf) <= 1.0:
             raise ValueError(f"conf: expected a value in [0, 1], got {conf}")
         _check_anchor(anchor)

@@ -65,16 +65,12 @@ class NodeOptions:
 def make_yolo_locator(o: NodeOptions) -> Any:
     """The YOLO robot locator the options describe; InputError for missing or unreadable
     weights, an ImportError naming the ``yolo`` extra without ultralytics."""
-    from pathlib import Path
-
-    from select2plan.perception.yolo import Anchor, YoloLocator
+    from select2plan.perception.yolo import Anchor, YoloLocator, local_weights
 
     if not o.yolo_weights:
         raise InputError("yolo_weights: required with robot_source:=yolo (--yolo-weights "
                          "W.pt or -p yolo_weights:=W.pt: a local ultralytics .pt file)")
-    if not Path(o.yolo_weights).is_file():
-        raise InputError(f"yolo_weights: {o.yolo_weights!r} is not an existing file (local "
-                         "weights only, never downloaded)")
+    local_weights(o.yolo_weights, "yolo_weights")
     cls: int | str | None = None
     if o.yolo_class != "":
         cls = int(o.yolo_class) if o.yolo_class.strip().isdigit() else o.yolo_class
