@@ -394,8 +394,8 @@ def topics(work: Path, probe: Probe, kids: list[Child]) -> dict[str, Any]:
 
 
 def yolo(work: Path, probe: Probe, kids: list[Child]) -> dict[str, Any]:
-    """``ros tpv --robot-source yolo`` drives the sim robot to the goal, the heading learned by
-    the bootstrap (tests/yolo_boundary.py: the real CLI, node, ultralytics.YOLO from
+    """``ros tpv --robot-source yolo`` drives the sim robot toward the goal, the heading learned
+    by the bootstrap (tests/yolo_boundary.py: the real CLI, node, ultralytics.YOLO from
     WORK/robot.pt and YoloLocator; only ``Model.predict`` is a box detector on the image).
     First, in namespaces /a1 and /a2 (robot_source given as ROS parameters, so the CLI's own
     check does not see it): weights that do not exist, and ultralytics not importable: each
