@@ -455,9 +455,13 @@ def yolo(work: Path, probe: Probe, kids: list[Child]) -> dict[str, Any]:
     res["states"] = sorted({s["state"] for _, s in status})
     res["headings"] = sorted({str(s.get("heading")) for _, s in status})
     res["first_track"] = first_track is not None
-    # what was commanded before the first tracking status: the creep only (and zeros)
+    # what was commanded before the first status with the heading known (the bootstrap's end;
+    # the first plan is asked for only then, so the tracker's first turn comes seconds later):
+    # the creep only (and zeros). Keyed on that status, not on the first "tracking" one: under
+    # load the probe may take the tracker's first commands before that status (one run did)
+    first_known = next((t for t, s in status if s.get("heading") == "known"), None)
     res["before_track"] = sorted({(v, w) for t, v, w in cmds
-                                  if first_track is None or t < first_track - 0.3})
+                                  if first_known is None or t < first_known - 0.3})
     res["moving_cmds"] = sum(1 for c in cmds if _moving(c))
     # the learned heading against the simulator's: the first status with a known heading,
     # while the robot stands (planning), and the sim's pose at that time
