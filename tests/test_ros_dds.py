@@ -161,7 +161,7 @@ def test_yolo_robot_source_bootstraps_the_heading_and_tracks(tmp_path) -> None:
         assert bad[k]["stderr"].count(what) == 1, (k, bad[k]["stderr"])
     # the closed loop: the heading learned by the creep, nothing but the creep before the heading
     # is known, no collision.
-    # Reaching the goal is NOT asserted: on a loaded machine the robot missed the goal in 2 of 8
+    # Reaching the goal is NOT asserted: on a loaded machine the robot missed the goal in 2 of 9
     # runs (the note; likely cause, not verified: with position-only fixes the heading
     # is carried by the commanded twist while the robot turns in place). The ArUco closed loop
     # above asserts reaching.
