@@ -379,6 +379,9 @@ def topics(work: Path, probe: Probe, kids: list[Child]) -> dict[str, Any]:
     th.start()
     try:
         moving = probe.wait_for(lambda: any(_moving((c[0], c[1], c[2])) for c in stamped), 120)
+        # the status topic and cmd_vel are separate publishers: the first moving twist can
+        # arrive before the 'tracking' status that goes with it (seen on a loaded CI machine)
+        probe.wait_for(lambda: any(s["state"] == "tracking" for s in status), 30)
         res: dict[str, Any] = {"moving": moving, "frame_ids": sorted({c[3] for c in stamped}),
                                "states": sorted({s["state"] for s in status}),
                                "errors": sorted({s["error"] for s in status if s["error"]})}
