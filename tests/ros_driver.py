@@ -480,6 +480,13 @@ def yolo(work: Path, probe: Probe, kids: list[Child]) -> dict[str, Any]:
                                     "err_deg": abs(math.degrees(math.atan2(math.sin(d),
                                                                            math.cos(d)))),
                                     "state": s_k["state"]}
+    # the node's pose against the simulator's over the run (what a miss is diagnosed from)
+    res["trace"] = []
+    for t, s in status:
+        sim_at = min(seen["sim"], key=lambda ts: abs(ts[0] - t), default=None)
+        if s.get("pose") and sim_at is not None:
+            res["trace"].append([round(t - t1, 2), s["state"], [round(x, 3) for x in s["pose"]],
+                                 [round(x, 3) for x in sim_at[1]["pose"]]])
     res["sigint"] = _sigint(tpv, probe)
     out = sim.out.read_text().strip()
     res["sim_rc"], res["sim"] = sim_rc, json.loads(out) if out else None

@@ -560,3 +560,47 @@ def test_track_turning_in_place_keeps_the_twist_heading_not_the_noise():
         tr.set_heading(float("nan"))
     with pytest.raises(InputError, match="no track"):
         RobotTrack().set_heading(0.0)
+
+
+def _drive(track, slip: float, seed: int, segments) -> list[float]:
+    """Drive a unicycle through ``segments`` of (v, omega, seconds) commanded twists, the base
+    turning ``slip`` x the commanded omega (wheel slip, latency); box-like detections (no
+    heading, 2 cm noise) at 2 Hz into ``track`` with the commanded twist. The heading errors
+    (deg) after each frame while driving forward."""
+    from select2plan.perception import RobotDetection
+
+    rng = np.random.default_rng(seed)
+    x, y, th = 1.0, 1.0, 0.0
+    track.update(RobotDetection(x=0.0, y=0.0, heading=None, confidence=1.0, source="yolo",
+                                floor_xy=(x, y)), 0.5)
+    track.set_heading(th)
+    errs: list[float] = []
+    for v, w, secs in segments:
+        for _ in range(int(round(secs / 0.5))):
+            for _ in range(50):  # the base, at 100 Hz
+                th += slip * w * 0.01
+                x, y = x + v * math.cos(th) * 0.01, y + v * math.sin(th) * 0.01
+            d = RobotDetection(x=0.0, y=0.0, heading=None, confidence=1.0, source="yolo",
+                               floor_xy=(x + rng.normal(0, 0.02), y + rng.normal(0, 0.02)))
+            st = track.update(d, 0.5, twist=(v, w))
+            if v > 0:
+                e = st.heading - th
+                errs.append(abs(math.degrees(math.atan2(math.sin(e), math.cos(e)))))
+    return errs
+
+
+def test_track_heading_is_corrected_by_the_motion_when_the_base_turns_less_than_told():
+    """Box detections (no heading), the base turning 0.7 x the commanded omega: the twist
+    alone would carry the heading off by 30% of every turn; while the robot drives forward the
+    chord of its recent fixes pulls the heading back (within 15 deg after each turn settles,
+    on several noise seeds; the old velocity heading was off by up to 68 deg here)."""
+    from select2plan.perception import RobotTrack
+
+    # turn in place 90 deg (commanded), drive 3 s, turn 90 deg back, drive 3 s, arc, drive
+    segments = [(0.0, 0.5, 3.0), (0.2, 0.0, 3.0), (0.0, -0.5, 3.0), (0.2, 0.0, 3.0),
+                (0.15, 0.3, 3.0), (0.2, 0.0, 3.0)]
+    for seed in range(5):
+        errs = _drive(RobotTrack(meas_std=0.02), 0.7, seed, segments)
+        # the last two frames of each straight segment (after the first second of driving)
+        settled = [errs[5], errs[11], errs[22], errs[23]]
+        assert max(settled) < 15.0, (seed, [round(e, 1) for e in errs])

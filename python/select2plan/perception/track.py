@@ -4,9 +4,10 @@ pose through missed detections for a bounded number of frames and says when the 
 :class:`RobotTrack` filters the position (floor metres when the detections carry ``floor_xy``,
 i.e. a camera model placed them, else pixels) with a constant-velocity model, or, when the
 caller gives the commanded twist ``(v, omega)`` (metres/s, rad/s, floor frame), moves the
-prediction with it. The heading is taken from the detection when it has one, else from the
-track's velocity once the robot has moved (a YOLO box gives no heading; with a twist, only
-while it drives forward at ``min_speed`` or more). Missed frames are
+prediction with it. The heading is taken from the detection when it has one. A YOLO box gives
+none: without a twist it is the track's velocity once the robot has moved; with a twist, the
+twist carries it and, while the robot drives forward at ``min_speed`` or more, the chord of its
+recent fixes corrects it (a base never turns exactly as told: slip, latency). Missed frames are
 predicted and returned with ``source="tracked"``; after ``max_missed`` of them in a row the
 track is lost (:attr:`TrackState.lost`) and restarts at the next detection.
 """
@@ -46,20 +47,30 @@ class RobotTrack:
     process noise (units/s^2: the robot's unmodelled acceleration); ``meas_std``: the
     detection noise (units); ``min_speed``: the speed above which the velocity gives the
     heading. The defaults are for floor metres; for pixels scale them (x 100 or so).
+    With a twist and no detected heading: ``chord_min`` (m) is the shortest chord of the fixes
+    since the robot began to drive forward that corrects the heading, ``chord_gain`` the share
+    of the difference taken per frame, ``chord_turn`` (rad) the most the twist may have turned
+    along the chord (older fixes are dropped).
     """
 
     def __init__(self, *, max_missed: int = 10, accel_std: float = 0.5, meas_std: float = 0.02,
-                 min_speed: float = 0.03) -> None:
+                 min_speed: float = 0.03, chord_min: float = 0.12, chord_gain: float = 0.5,
+                 chord_turn: float = 0.6) -> None:
         if isinstance(max_missed, bool) or not isinstance(max_missed, int) or max_missed < 0:
             raise InputError(f"max_missed: expected an integer >= 0, got {max_missed!r}")
         for name, v in (("accel_std", accel_std), ("meas_std", meas_std),
-                        ("min_speed", min_speed)):
+                        ("min_speed", min_speed), ("chord_min", chord_min),
+                        ("chord_gain", chord_gain), ("chord_turn", chord_turn)):
             if not (math.isfinite(float(v)) and float(v) > 0):
                 raise InputError(f"{name}: expected a positive number, got {v!r}")
         self.max_missed = max_missed
         self.accel_std = float(accel_std)
         self.meas_std = float(meas_std)
         self.min_speed = float(min_speed)
+        if float(chord_gain) > 1:
+            raise InputError(f"chord_gain: expected a share in (0, 1], got {chord_gain!r}")
+        self.chord_min, self.chord_gain = float(chord_min), float(chord_gain)
+        self.chord_turn = float(chord_turn)
         self.reset()
 
     def reset(self) -> None:
@@ -69,6 +80,9 @@ class RobotTrack:
         self._heading: float | None = None
         self._units = ""
         self.missed = 0
+        self._turned = 0.0  # the rotation the twist has given since the track began (rad)
+        # (x, y, turned) of the fixes since the robot began to drive forward (the chord)
+        self._fixes: list[tuple[float, float, float]] = []
 
     def set_heading(self, heading: float) -> None:
         """Give the track its heading from outside (the ROS node's heading bootstrap, for a
@@ -78,6 +92,7 @@ class RobotTrack:
         if not math.isfinite(float(heading)):
             raise InputError(f"heading: expected a finite angle, got {heading!r}")
         self._heading = math.atan2(math.sin(float(heading)), math.cos(float(heading)))
+        self._fixes = []
 
     @property
     def lost(self) -> bool:
@@ -92,12 +107,34 @@ class RobotTrack:
             v, w = (float(t) for t in twist)
             th = self._heading + w * dt / 2  # midpoint heading of the arc
             self._x[2:] = v * math.cos(th), v * math.sin(th)
+            self._turned += w * dt
             self._heading = math.atan2(math.sin(self._heading + w * dt),
                                        math.cos(self._heading + w * dt))
         self._x = F @ self._x
         q = self.accel_std ** 2
         G = np.array([[dt * dt / 2, 0], [0, dt * dt / 2], [dt, 0], [0, dt]])
         self._P = F @ self._P @ F.T + q * (G @ G.T)
+
+    def _chord_correct(self, x: float, y: float, v: float) -> None:
+        """Pull the twist-carried heading toward the direction of the chord from the oldest fix
+        since the robot began to drive forward (at most ``chord_turn`` of twist rotation ago)
+        to this one. The chord of an arc points along the heading at its middle, so half the
+        rotation since is added. Turning in place (v < min_speed) restarts the chord: the fixes
+        then differ by detection noise only."""
+        if v < self.min_speed:
+            self._fixes = [(x, y, self._turned)]
+            return
+        self._fixes.append((x, y, self._turned))
+        while abs(self._turned - self._fixes[0][2]) > self.chord_turn:
+            self._fixes.pop(0)
+        x0, y0, t0 = self._fixes[0]
+        if math.hypot(x - x0, y - y0) < self.chord_min:
+            return
+        assert self._heading is not None
+        seen = math.atan2(y - y0, x - x0) + (self._turned - t0) / 2
+        d = math.atan2(math.sin(seen - self._heading), math.cos(seen - self._heading))
+        h = self._heading + self.chord_gain * d
+        self._heading = math.atan2(math.sin(h), math.cos(h))
 
     def update(self, detection: RobotDetection | None, dt: float, *,
                twist: tuple[float, float] | None = None) -> TrackState:
@@ -132,10 +169,9 @@ class RobotTrack:
                 self._P = (np.eye(4) - K @ H) @ self._P
                 if heading is not None:
                     self._heading = heading
-                elif math.hypot(self._x[2], self._x[3]) >= self.min_speed and (
-                        twist is None or self._heading is None or twist[0] >= self.min_speed):
-                    # with a twist, only while driving forward: turning in place, the velocity
-                    # is detection noise and the twist alone moves the heading
+                elif twist is not None and self._heading is not None and units == "m":
+                    self._chord_correct(float(z[0]), float(z[1]), twist[0])
+                elif math.hypot(self._x[2], self._x[3]) >= self.min_speed:
                     self._heading = math.atan2(self._x[3], self._x[2])
             self.missed = 0
         elif self._x is not None and not self.lost:
