@@ -8,10 +8,15 @@
 //! "Stanley: The Robot that Won the DARPA Grand Challenge", J. Field Robotics 2006):
 //!
 //! `omega = k_heading * e_theta - kp * e_ct - kd * d(e_ct)/dt`, saturated to `omega_max`
-//! (the derivative term is zero on the first step of each segment);
-//! `v = v_max * max(0, 1 - |e_theta| / align_angle) * approach`, so the robot turns in place when
-//! misaligned by more than `align_angle`; `approach` ramps down over `slow_radius` before the
-//! goal (to `min_speed`) and before a corner (to the speed its turn allows).
+//! (the derivative term is zero on the first step of each segment), i.e. `k_heading` times the
+//! error to the *aim*, the path direction turned toward the path by
+//! `(kp * e_ct + kd * d(e_ct)/dt) / k_heading`, that turn limited to [`MAX_INTERCEPT`] (a robot
+//! far off the path drives to it at 60 degrees, not beyond);
+//! `v = v_max * max(0, 1 - min(|e_theta|, |e_aim|) / align_angle) * approach`, so the robot turns
+//! in place when misaligned by more than `align_angle` with both the path and the aim (with the
+//! path alone, a robot off the path facing the aim, where the two terms of omega cancel, stood
+//! still for good); `approach` ramps down over `slow_radius` before the goal (to `min_speed`)
+//! and before a corner (to the speed its turn allows).
 //!
 //! The default gains were tuned on random piecewise paths (turns up to 120 degrees, start
 //! heading errors up to 60) in floor metres; `tests/test_tracking.py` compares them with pure
@@ -23,6 +28,10 @@
 
 use crate::error::{CoreError, Result};
 use crate::vehicles::{wrap_angle, DifferentialDrive, Unicycle, Vehicle};
+
+/// The largest angle (rad) between the path direction and the heading the cross-track term
+/// aims the robot at: a robot far off the path drives to it at this angle, not beyond.
+pub const MAX_INTERCEPT: f64 = std::f64::consts::FRAC_PI_3;
 
 /// Gains and limits of [`PathTracker`]; the defaults are tuned for floor metres and seconds.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -305,9 +314,23 @@ impl PathTracker {
         self.cross_track_error = ct;
         self.heading_error = e_theta;
 
-        let omega =
-            (g.k_heading * e_theta - g.kp * ct - g.kd * de).clamp(-g.omega_max, g.omega_max);
-        let align = (1.0 - e_theta.abs() / g.align_angle).max(0.0);
+        let steer = g.kp * ct + g.kd * de;
+        let (omega, align) = if g.k_heading > 0.0 {
+            // The law as a heading to aim at: the path direction turned toward the path by
+            // steer / k_heading (at most MAX_INTERCEPT). Unclamped, omega is the law above
+            // exactly; clamped, a robot far off the path drives to it at MAX_INTERCEPT instead
+            // of beyond. Driving is allowed when aligned with the path or with the aim: where
+            // the two terms cancel (omega = 0) the robot faces the aim and so it drives (with
+            // the path's alignment alone it could stand still there for good, turned more than
+            // align_angle toward the path).
+            let intercept = (steer / g.k_heading).clamp(-MAX_INTERCEPT, MAX_INTERCEPT);
+            let e_aim = wrap_angle(e_theta - intercept);
+            let align = (1.0 - e_theta.abs().min(e_aim.abs()) / g.align_angle).max(0.0);
+            (g.k_heading * e_aim, align)
+        } else {
+            (-steer, (1.0 - e_theta.abs() / g.align_angle).max(0.0))
+        };
+        let omega = omega.clamp(-g.omega_max, g.omega_max);
         let v = g.v_max * align * self.approach(x, y, d_goal);
         Ok((v, omega))
     }
@@ -420,6 +443,30 @@ mod tests {
         let mut t = PathTracker::new(&[[1.0, 0.0], [0.0, 0.0]], TrackerGains::default()).unwrap();
         let run = simulate(&mut t, [-0.5, 0.0, 0.0], 0.02, 5000, None).unwrap();
         assert!(run.done && run.poses.iter().any(|p| p[0] > 0.95));
+    }
+
+    #[test]
+    fn off_the_path_facing_the_aim_it_drives() {
+        // 0.2 m left of the path, turned 1 rad toward it: k_heading * 1 = kp * 0.2, so omega is
+        // zero, and the old gate (|e_theta| > align_angle: v = 0) left it there for good.
+        let g = TrackerGains::default();
+        let mut t = PathTracker::new(&[[-1.0, 0.0], [4.0, 0.0]], g).unwrap();
+        t.step(-1.0, 0.0, 0.0, 0.02).unwrap();
+        t.step(1.0, 0.2, -1.0, 0.02).unwrap();
+        // the same pose again: the derivative term is zero
+        let (v, w) = t.step(1.0, 0.2, -1.0, 0.02).unwrap();
+        assert!(v > 0.0 && w.abs() < 1e-9, "v {v}, omega {w}");
+        // From every offset up to 1 m and every heading toward the path, it reaches the goal.
+        for ct in [0.12, 0.2, 0.35, 0.6, 1.0] {
+            for turn in [0.0, 0.5, 1.0, 1.3, 1.57] {
+                for side in [1.0, -1.0] {
+                    let mut t = PathTracker::new(&[[0.0, 0.0], [6.0, 0.0]], g).unwrap();
+                    let start = [0.5, side * ct, -side * turn];
+                    let run = simulate(&mut t, start, 0.02, 20000, None).unwrap();
+                    assert!(run.done, "stuck from {start:?}: {:?}", run.poses.last());
+                }
+            }
+        }
     }
 
     #[test]

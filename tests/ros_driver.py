@@ -176,11 +176,12 @@ def _sigint(child: Child, probe: Probe) -> dict[str, Any]:
     return {"rc": rc, "cmds_after": [[v, w] for _, v, w in after]}
 
 
-def _start_sim(work: Path, kids: list[Child], t0: float) -> Child:
-    """``ros sim-tpv`` that writes the calibration folder CAL and exits when done; returns once
-    CAL is written (within 60 s of ``t0``)."""
+def _start_sim(work: Path, kids: list[Child], t0: float, seed: int = 0, frame: int = 0
+               ) -> Child:
+    """``ros sim-tpv`` (start/goal ``frame`` of ``seed``) that writes the calibration folder
+    CAL and exits when done; returns once CAL is written (within 60 s of ``t0``)."""
     sim = Child("sim", ["ros", "sim-tpv", "--calibration-out", "CAL", "--exit-on-done",
-                        "--max-time", "170"], work)
+                        "--max-time", "170", "--seed", str(seed), "--frame", str(frame)], work)
     kids.append(sim)
     while not (work / "CAL" / "calibration.json").exists():
         assert time.monotonic() - t0 < 60 and sim.p.poll() is None, "no calibration"
@@ -417,7 +418,9 @@ def yolo(work: Path, probe: Probe, kids: list[Child]) -> dict[str, Any]:
     node.create_subscription(String, "sim/status", lambda m: seen["sim"].append(
         (time.monotonic(), json.loads(m.data))), 50)
     t0 = time.monotonic()
-    sim = _start_sim(work, kids, t0)
+    # the test's scene is seed 0, frame 0; S2P_YOLO_SIM=seed,frame runs another (diagnostics)
+    seed, frame = (int(v) for v in os.environ.get("S2P_YOLO_SIM", "0,0").split(","))
+    sim = _start_sim(work, kids, t0, seed, frame)
     # a fake ultralytics package that cannot be imported, ahead on the path of /a2
     fake = work / "no_ultralytics" / "ultralytics"
     fake.mkdir(parents=True, exist_ok=True)
@@ -447,7 +450,7 @@ def yolo(work: Path, probe: Probe, kids: list[Child]) -> dict[str, Any]:
                         "--robot-source", "yolo", "--yolo-weights", str(weights),
                         "--yolo-device", "cpu", "--yolo-imgsz", "320"], work,
                 cli=[sys.executable, str(here / "yolo_boundary.py")],
-                env={**os.environ, "S2P_YOLO_SCENE": "0,0,960,720"})
+                env={**os.environ, "S2P_YOLO_SCENE": f"{seed},{frame},960,720"})
     kids.append(tpv)
     sim_rc = sim.wait(200)
     res["wall_s"] = round(time.monotonic() - t0, 1)

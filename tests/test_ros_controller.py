@@ -479,15 +479,29 @@ def test_heading_bootstrap_creeps_on_a_free_floor_and_finds_the_heading(world) -
         assert boot.creeps == 1
 
 
+def _toward_a_wall(cal, start, lo: float, hi: float) -> tuple[float, float]:
+    """A point on the line from ``start`` toward -x whose nearest non-floor sample (within
+    0.4 m) is between ``lo`` and ``hi`` m away."""
+    from select2plan.ros.controller import nearest_blocked
+
+    for d in np.arange(0.0, 2.0, 0.01):
+        p = (start[0] - d, start[1])
+        near = nearest_blocked(cal, p, 0.4)
+        if near is not None and lo <= near[0] <= hi:
+            return p
+    raise AssertionError(f"no point {lo}-{hi} m from a wall toward -x of {start}")
+
+
 def test_heading_bootstrap_stays_stopped_when_the_floor_around_is_not_free(world) -> None:
-    """Near a wall (the robot fits, but not a creep in every direction): it never moves, the
-    error says where the floor is not free; moved into the open (a person carries it), it
-    checks again and creeps."""
+    """Next to a wall (the robot fits, but not even the shortest creep in every direction):
+    it never moves, the error says where the floor is not free; moved into the open (a person
+    carries it), it checks again and creeps."""
     from select2plan.ros.controller import HeadingBootstrap, floor_disc_blocked
 
     scene, frame, cal = world
-    near = (frame.robot.floor.x - 0.4, frame.robot.floor.y)
-    assert floor_disc_blocked(cal, near, 0.2) is None  # the robot itself stands on the floor
+    start = (frame.robot.floor.x, frame.robot.floor.y)
+    near = _toward_a_wall(cal, start, 0.2, 0.26)  # < robot_radius + 0.02 + MIN_CREEP
+    assert floor_disc_blocked(cal, near, 0.18) is None  # the robot itself stands on the floor
     boot = HeadingBootstrap(cal, creep_distance=0.2, creep_speed=0.05, robot_radius=0.2)
 
     def step(t, fix):
@@ -498,10 +512,38 @@ def test_heading_bootstrap_stays_stopped_when_the_floor_around_is_not_free(world
     cmds, end = _creep_world(step, near, 0.0, steps=100)
     assert all(v == 0.0 for _, v, _ in cmds) and boot.phase == "rest" and boot.creeps == 0
     assert boot.error is not None and "not free in every direction" in boot.error
-    assert "0.40 m" in boot.error and "toward" in boot.error
+    assert "creep of 0.05 m" in boot.error and "toward" in boot.error
     assert math.hypot(end[0] - near[0], end[1] - near[1]) == 0.0
-    cmds, _ = _creep_world(step, (frame.robot.floor.x, frame.robot.floor.y), 0.0, steps=200)
+    cmds, _ = _creep_world(step, start, 0.0, steps=200)
     assert boot.done and boot.error is None and any(v > 0 for _, v, _ in cmds)
+
+
+def test_heading_bootstrap_creeps_less_where_an_obstacle_is_near(world) -> None:
+    """0.30-0.36 m from a wall (free for the robot, not for the full 0.2 m creep in every
+    direction): the creep is shortened to what is free (free radius - robot_radius - one
+    sample step), never driven further, and still gives the heading (within 8 deg at 5 mm
+    detection noise)."""
+    from select2plan.ros.controller import HeadingBootstrap, nearest_blocked
+
+    scene, frame, cal = world
+    p = _toward_a_wall(cal, (frame.robot.floor.x, frame.robot.floor.y), 0.3, 0.36)
+    free = nearest_blocked(cal, p, 0.4)[0]
+    for heading in (0.3, 2.0, -2.5):
+        boot = HeadingBootstrap(cal, creep_distance=0.2, creep_speed=0.05, robot_radius=0.2)
+
+        def step(t, fix, boot=boot):
+            if fix is not None:
+                boot.add_fix(*fix)
+            return boot.step(t), 0.0
+
+        cmds, end = _creep_world(step, p, heading, steps=300)
+        assert boot.done, (boot.phase, boot.error)
+        assert boot.creep == pytest.approx(free - 0.2 - 0.02) and boot.creep < 0.2
+        commanded = sum(v for _, v, _ in cmds) / 10.0
+        assert commanded <= boot.creep + 1e-9 and math.hypot(end[0] - p[0], end[1] - p[1]) \
+            <= free - 0.2
+        e = boot.heading - heading
+        assert abs(math.degrees(math.atan2(math.sin(e), math.cos(e)))) < 8.0
 
 
 def test_heading_bootstrap_refuses_a_displacement_that_is_only_noise(world) -> None:

@@ -10,9 +10,9 @@ saved, :class:`select2plan.perception.yolo.YoloLocator` reading real ``ultralyti
 The replacement ``predict`` is a detector that looks at the image it is given and nothing
 else (no pose is passed from the simulator): background subtraction against the same scene
 rendered without the robot (``S2P_YOLO_SCENE=seed,frame,width,height`` names the scene the
-simulator renders), the bounding box of the largest changed blob (the robot's body; the soft
-shadow is below the threshold), confidence 0.9, class 0. Like a trained YOLO it gives a box
-and no heading.
+simulator renders), the bounding box of the largest changed blob (the robot's body, its parts
+joined by a 7 x 7 dilation; the soft shadow is below the threshold), confidence 0.9, class 0.
+Like a trained YOLO it gives a box and no heading.
 
 Usage: python yolo_boundary.py ARGS...  (the ``select2plan`` command line)
 """
@@ -52,14 +52,18 @@ def install() -> None:
 
     def predict(self: Any, source: Any = None, stream: bool = False, **kwargs: Any) -> list[Any]:
         img = np.asarray(source)
-        diff = np.abs(img.astype(np.int16) - bg).max(axis=2) > 90
-        n, _, stats, _ = cv2.connectedComponentsWithStats(diff.astype(np.uint8))
+        diff = (np.abs(img.astype(np.int16) - bg).max(axis=2) > 90).astype(np.uint8)
+        # a far robot is a few pixels: its changed parts come apart; joined by a dilation, the
+        # box is that of the changed pixels of the largest joined blob
+        n, lab, stats, _ = cv2.connectedComponentsWithStats(
+            cv2.dilate(diff, np.ones((7, 7), np.uint8)))
         rows: list[list[float]] = []
         if n > 1:
             i = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-            x0, y0, w, h, area = (int(v) for v in stats[i])
-            if area >= 50:
-                rows.append([x0, y0, x0 + w, y0 + h, 0.9, 0.0])
+            ys, xs = np.nonzero((lab == i) & (diff != 0))
+            if len(xs) >= 50:
+                rows.append([float(xs.min()), float(ys.min()), float(xs.max() + 1),
+                             float(ys.max() + 1), 0.9, 0.0])
         boxes = torch.tensor(rows, dtype=torch.float32).reshape(-1, 6)
         return [Results(orig_img=img, path="image0.png", names=self.names, boxes=boxes)]
 

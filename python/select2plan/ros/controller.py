@@ -75,9 +75,10 @@ class ControlSettings:
         if self.creep_speed > 0.2:
             raise InputError(f"creep_speed: the heading bootstrap creeps; at most 0.2 m/s, "
                              f"got {self.creep_speed!r}")
-        if self.creep_distance > 1.0:
-            raise InputError(f"creep_distance: the heading bootstrap creeps; at most 1 m, "
-                             f"got {self.creep_distance!r}")
+        if not HeadingBootstrap.MIN_CREEP <= self.creep_distance <= 1.0:
+            raise InputError(f"creep_distance: the heading bootstrap creeps; between "
+                             f"{HeadingBootstrap.MIN_CREEP:g} and 1 m, got "
+                             f"{self.creep_distance!r}")
         if not isinstance(self.replan_after, int) or self.replan_after < 1:
             raise InputError(f"replan_after: must be an integer >= 1, got {self.replan_after!r}")
         if isinstance(self.max_missed_frames, bool) or not isinstance(
@@ -159,6 +160,18 @@ def floor_disc_blocked(cal: Calibration, xy: tuple[float, float], radius: float,
     calibration's floor mask: None when every sample (rings ``step`` m apart, points ``step``
     m apart on each ring) is on the floor mask inside the frame, else where it is not (the
     nearest blocked sample: distance and direction, CCW from the floor's +x)."""
+    near = nearest_blocked(cal, xy, radius, step)
+    if near is None:
+        return None
+    return (f"not floor (calibration's floor mask) {near[0]:.2f} m from the robot toward "
+            f"{math.degrees(near[1]):.0f} deg")
+
+
+def nearest_blocked(cal: Calibration, xy: tuple[float, float], radius: float,
+                    step: float = 0.02) -> tuple[float, float] | None:
+    """The nearest sample of the floor disc of ``radius`` m around ``xy`` (as in
+    :func:`floor_disc_blocked`) that is not floor or outside the frame: (distance m,
+    direction rad CCW from the floor's +x); None when the whole disc is free."""
     mask = cal.floor_mask
     assert mask is not None
     n_r = max(1, int(math.ceil(radius / step)))
@@ -180,9 +193,7 @@ def floor_disc_blocked(cal: Calibration, xy: tuple[float, float], radius: float,
     if ok.all():
         return None
     i = int(np.flatnonzero(~ok)[0])  # samples go outwards: the first is the nearest
-    r, a = polar[i]
-    return (f"not floor (calibration's floor mask) {r:.2f} m from the robot toward "
-            f"{math.degrees(a):.0f} deg")
+    return float(polar[i][0]), float(polar[i][1])
 
 
 class HeadingBootstrap:
@@ -192,17 +203,19 @@ class HeadingBootstrap:
 
     - ``rest``: the robot stands (zero command); the last ``REST_FIXES`` position fixes taken
       after it stopped give its position and the detection noise (their RMS spread; it waits,
-      stopped, while that is over ``creep_distance / NOISE_FACTOR``). It creeps only
-      when the floor disc of ``creep_distance + robot_radius`` around it is free in EVERY
-      direction per the calibration's floor mask (the heading is unknown, so any direction
-      may be the one it drives); otherwise it stays stopped, the error names where the floor
-      is not free, and each new fix checks again (someone may move the robot).
+      stopped, while that is over ``creep_distance / NOISE_FACTOR``). It creeps only as far
+      as the floor around it is free in EVERY direction per the calibration's floor mask (the
+      heading is unknown, so any direction may be the one it drives): this creep's distance
+      is ``creep_distance``, shortened to the free radius minus ``robot_radius`` and one
+      sample step when an obstacle is nearer. A creep shorter than ``MIN_CREEP`` m is not
+      tried: it stays stopped, the error names where the floor is not free, and each new fix
+      checks again (someone may move the robot).
     - ``creep``: straight ahead at ``creep_speed`` (linear only), stopped once the commanded
-      distance (speed x time, what the base drives) reaches ``creep_distance``, or earlier
+      distance (speed x time, what the base drives) reaches this creep's distance, or earlier
       when a fix shows the robot that far from where it stood.
     - ``settle``: stopped; ``REST_FIXES`` fixes from frames taken ``SETTLE`` s after the stop
-      give the end position. The displacement is accepted when it is at least half the
-      creep distance and ``NOISE_FACTOR`` times the detection noise: then the heading is its
+      give the end position. The displacement is accepted when it is at least half this
+      creep's distance and ``NOISE_FACTOR`` times the detection noise: then the heading is its
       direction (``done``). Otherwise ``failed`` (final: the robot did not move as commanded,
       or the detector is too noisy; the robot stays stopped until the node is restarted).
 
@@ -213,6 +226,8 @@ class HeadingBootstrap:
 
     REST_FIXES = 3
     NOISE_FACTOR = 5.0
+    MIN_CREEP = 0.05  # m: a shorter creep is not tried (its heading would be too coarse)
+    STEP = 0.02  # m between the floor disc's samples
     SETTLE = 0.3  # s after the stop before a frame counts as showing the robot at rest
 
     def __init__(self, cal: Calibration, *, creep_distance: float, creep_speed: float,
@@ -230,6 +245,7 @@ class HeadingBootstrap:
         self._fixes: list[tuple[float, float, float]] = []
         self._start: tuple[float, float] | None = None
         self._noise = 0.0
+        self.creep = self.creep_distance  # this creep's distance (shortened near obstacles)
         self._t_creep = 0.0
         self._t_stop = 0.0
 
@@ -252,8 +268,7 @@ class HeadingBootstrap:
             self._fixes.append((float(stamp), float(xy[0]), float(xy[1])))
             del self._fixes[:-self.REST_FIXES]
         elif self.phase == "creep" and stamp > self._t_creep and self._start is not None:
-            if math.hypot(xy[0] - self._start[0], xy[1] - self._start[1]) >= \
-                    self.creep_distance:
+            if math.hypot(xy[0] - self._start[0], xy[1] - self._start[1]) >= self.creep:
                 self._t_creep = -math.inf  # far enough: stop at the next step
 
     def step(self, now: float) -> float:
@@ -269,22 +284,26 @@ class HeadingBootstrap:
                               f"{self._noise:.3f} m (more than creep_distance / "
                               f"{self.NOISE_FACTOR:g}): waiting for steady fixes; stopped")
                 return 0.0
-            blocked = floor_disc_blocked(self.cal, start,
-                                         self.creep_distance + self.robot_radius)
-            if blocked is not None:
+            reach = self.creep_distance + self.robot_radius
+            near = nearest_blocked(self.cal, start, reach, self.STEP)
+            creep = self.creep_distance if near is None else \
+                min(self.creep_distance, near[0] - self.robot_radius - self.STEP)
+            if creep < self.MIN_CREEP:
+                assert near is not None
                 self.error = (f"heading bootstrap: the robot's heading is unknown (the locator "
-                              f"gives a position only) and the floor within "
-                              f"{self.creep_distance + self.robot_radius:.2f} m of it "
-                              f"(creep_distance + robot_radius) is not free in every "
-                              f"direction: {blocked}; stopped (move the robot into the open, "
-                              "or use ArUco / robot_source:=topic)")
+                              f"gives a position only) and the floor around it is not free in "
+                              f"every direction far enough for a creep of {self.MIN_CREEP:g} m "
+                              f"(+ robot_radius {self.robot_radius:g} m): not floor "
+                              f"(calibration's floor mask) {near[0]:.2f} m from the robot "
+                              f"toward {math.degrees(near[1]):.0f} deg; stopped (move the "
+                              "robot into the open, or use ArUco / robot_source:=topic)")
                 return 0.0
-            self.error, self._start = None, start
+            self.error, self._start, self.creep = None, start, creep
             self.phase, self._t_creep, self._fixes = "creep", now, []
             self.creeps += 1
         if self.phase == "creep":
             if self._t_creep != -math.inf and \
-                    (now - self._t_creep) * self.creep_speed < self.creep_distance:
+                    (now - self._t_creep) * self.creep_speed < self.creep:
                 return self.creep_speed
             self.phase, self._t_stop = "settle", now
             self._since, self._fixes = now + self.SETTLE, []
@@ -297,11 +316,11 @@ class HeadingBootstrap:
             noise = max(noise, self._noise)
             dx, dy = end[0] - self._start[0], end[1] - self._start[1]
             moved = math.hypot(dx, dy)
-            need = max(0.5 * self.creep_distance, self.NOISE_FACTOR * noise)
+            need = max(0.5 * self.creep, self.NOISE_FACTOR * noise)
             if moved < need:
                 self.phase = "failed"
                 self.error = (f"heading bootstrap: after a straight creep of "
-                              f"{self.creep_distance:g} m commanded the robot was located "
+                              f"{self.creep:.3g} m commanded the robot was located "
                               f"only {moved:.3f} m from where it stood (detection noise "
                               f"{noise:.3f} m; {need:.3f} m needed): heading not accepted; "
                               "stopped (does the base move? is the detector stable? restart "
@@ -605,7 +624,7 @@ class TPVController:
                 self.track.set_heading(boot.heading)
             self._heading_known = True
             self._log(f"heading bootstrap: heading {math.degrees(boot.heading):.1f} deg "
-                      f"from a creep of {s.creep_distance:g} m; tracking")
+                      f"from a creep of {boot.creep:.3g} m; tracking")
             robot_floor = (boot.position[0], boot.position[1], boot.heading)
             self._handover = (obs.stamp, robot_floor)
         self._heading_state = "known"
