@@ -418,7 +418,8 @@ def yolo(work: Path, probe: Probe, kids: list[Child]) -> dict[str, Any]:
     node.create_subscription(String, "sim/status", lambda m: seen["sim"].append(
         (time.monotonic(), json.loads(m.data))), 50)
     t0 = time.monotonic()
-    # the test's scene is seed 0, frame 0; S2P_YOLO_SIM=seed,frame runs another (diagnostics)
+    # the test's scene is seed 0, frame 0; S2P_YOLO_SIM=seed,frame runs another, and
+    # S2P_YOLO_ARGS adds flags to the tpv command line (diagnostics)
     seed, frame = (int(v) for v in os.environ.get("S2P_YOLO_SIM", "0,0").split(","))
     sim = _start_sim(work, kids, t0, seed, frame)
     # a fake ultralytics package that cannot be imported, ahead on the path of /a2
@@ -448,7 +449,8 @@ def yolo(work: Path, probe: Probe, kids: list[Child]) -> dict[str, Any]:
     t1 = time.monotonic()
     tpv = Child("tpv", ["ros", "tpv", "--calibration", "CAL", "--vlm", "geometric",
                         "--robot-source", "yolo", "--yolo-weights", str(weights),
-                        "--yolo-device", "cpu", "--yolo-imgsz", "320"], work,
+                        "--yolo-device", "cpu", "--yolo-imgsz", "320",
+                        *os.environ.get("S2P_YOLO_ARGS", "").split()], work,
                 cli=[sys.executable, str(here / "yolo_boundary.py")],
                 env={**os.environ, "S2P_YOLO_SCENE": f"{seed},{frame},960,720"})
     kids.append(tpv)

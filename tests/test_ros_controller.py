@@ -4,6 +4,7 @@ robot; the planner runs off the control step; bad images are refused with a clea
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 import time
@@ -277,7 +278,7 @@ def test_cli_passes_ros_args_through_and_builds_the_planner_for_the_calibration(
     seen: dict = {}
 
     def fake_run(options, settings, make_planner, ros_args=None) -> int:
-        seen.update(options=options, settings=settings, planner=make_planner(cal),
+        seen.update(options=options, settings=settings, planner=make_planner(cal, settings),
                     ros_args=ros_args)
         return 0
 
@@ -688,13 +689,23 @@ def test_cli_robot_source_yolo_flags_and_early_errors(world, tmp_path, monkeypat
     weights.write_bytes(b"weights")
     seen: dict = {}
     monkeypatch.setattr(tpv_node, "run_tpv_node", lambda o, s, mp, ros_args=None: (
-        seen.update(options=o, settings=s), 0)[1])
+        seen.update(options=o, settings=s, make_planner=mp), 0)[1])
     base = ["ros", "tpv", "--calibration", str(tmp_path / "CAL"), "--robot-source", "yolo"]
     assert main(base + ["--yolo-weights", str(weights), "--yolo-class", "robot", "--yolo-conf",
                         "0.5", "--yolo-device", "cpu", "--yolo-imgsz", "320", "--yolo-anchor",
                         "center", "--robot-radius", "0.15", "--creep-distance", "0.25",
-                        "--creep-speed", "0.04"]) == 0
+                        "--creep-speed", "0.04", "--safety-margin", "0.1"]) == 0
     o, s = seen["options"], seen["settings"]
+    # the geometric planner keeps robot_radius + safety_margin, retrying at robot_radius
+    planner = seen["make_planner"](cal, s)
+    assert planner.clearance_m == pytest.approx(0.25) and s.safety_margin == 0.1
+    assert planner.fallback_ratios == pytest.approx((0.6,))
+    no_margin = seen["make_planner"](cal, dataclasses.replace(s, safety_margin=0.0))
+    assert no_margin.clearance_m == pytest.approx(0.15) and no_margin.fallback_ratios == ()
+    with pytest.raises(InputError, match="safety_margin"):
+        ControlSettings(safety_margin=-0.01)
+    with pytest.raises(InputError, match="creep_distance: .*between 0.05 and 1"):
+        ControlSettings(creep_distance=0.03)
     assert (o.robot_source, o.yolo_weights, o.yolo_class, o.yolo_conf, o.yolo_device,
             o.yolo_imgsz, o.yolo_anchor) == ("yolo", str(weights), "robot", 0.5, "cpu", 320,
                                              "center")

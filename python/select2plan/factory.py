@@ -131,7 +131,8 @@ def make_tpv_planner(vlm: VLMConfig, retriever: Retriever | None, *,
                      keypoints: KeypointParams | None = None,
                      cache: str | None = None, fail_fast: bool = False,
                      scene: TPVScene | None = None, leave_episode_out: bool = False,
-                     allow_empty: bool = False
+                     allow_empty: bool = False, clearance_m: float | None = None,
+                     fallback_clearance_m: float | None = None
                      ) -> TPVPlanner | GeometricPlanner | OracleTPVPlanner:
     """Select2Plan with a VLM (``TPVPlanner``), or the geometric fallback (a non-VLM baseline
     with the same output) for ``kind="geometric"``, which ignores the retriever, or for
@@ -139,12 +140,20 @@ def make_tpv_planner(vlm: VLMConfig, retriever: Retriever | None, *,
     ``fail_fast``: a service failure stops the caller (:class:`VLMServiceFailure`) instead of
     becoming a failed plan; for commands whose result is one plan or one closed loop.
     Scenario H or O on a memory with no human / online TPV records is refused
-    (:class:`~select2plan.memory.EmptyScenarioError`) unless ``allow_empty``."""
+    (:class:`~select2plan.memory.EmptyScenarioError`) unless ``allow_empty``.
+    ``clearance_m`` / ``fallback_clearance_m`` (m, geometric only; None: its defaults): the
+    clearance the fallback's chain keeps, and the one it retries at where nothing makes
+    progress (not below the robot's radius on a real robot)."""
     from select2plan.planners import GeometricPlanner, TPVPlanner
     from select2plan.planners.oracles import OracleTPVPlanner
 
     if vlm.kind == "geometric":
-        return GeometricPlanner(horizon=horizon, keypoints=keypoints)
+        if clearance_m is None:
+            return GeometricPlanner(horizon=horizon, keypoints=keypoints)
+        fb = fallback_clearance_m
+        ratios = (fb / clearance_m,) if fb is not None and 0 < fb < clearance_m else ()
+        return GeometricPlanner(horizon=horizon, keypoints=keypoints, clearance_m=clearance_m,
+                                fallback_ratios=ratios)
     if vlm.kind == "oracle":
         if scene is not None:
             return OracleTPVPlanner(scene, horizon=horizon, params=keypoints)

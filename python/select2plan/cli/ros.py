@@ -64,11 +64,15 @@ def ros_tpv(args: argparse.Namespace) -> int:
             note_embedder(retriever.embedder)
     from select2plan.keypoints import KeypointParams
 
-    def make_planner(cal: Any) -> Any:
+    def make_planner(cal: Any, sets: ControlSettings) -> Any:
+        # the geometric fallback keeps robot_radius + safety_margin, and where nothing makes
+        # progress at that, the robot's radius itself (its retry)
         return make_tpv_planner(vlm, retriever, horizon=args.horizon,
                                 scenario=retrieval.scenario,
                                 keypoints=KeypointParams.default(cal.width, cal.height),
-                                cache=vlm.cache)
+                                cache=vlm.cache,
+                                clearance_m=sets.robot_radius + sets.safety_margin,
+                                fallback_clearance_m=sets.robot_radius)
 
     try:
         settings = ControlSettings(control_rate=args.control_rate,
@@ -78,6 +82,7 @@ def ros_tpv(args: argparse.Namespace) -> int:
                                    goal_tolerance=args.goal_tolerance,
                                    max_missed_frames=args.max_missed_frames,
                                    robot_radius=args.robot_radius,
+                                   safety_margin=args.safety_margin,
                                    creep_distance=args.creep_distance,
                                    creep_speed=args.creep_speed)
         options = NodeOptions(calibration=args.calibration, compressed=args.compressed,
@@ -182,12 +187,17 @@ def add_parsers(sub: Any) -> None:
                    help="the robot's point of the box: bottom (its centre is put "
                    "--robot-radius beyond, away from the camera) or center (default: bottom)")
     t.add_argument("--robot-radius", type=nonnegative_float, default=cs.robot_radius,
-                   help=f"m, the robot's footprint: clearance of the heading bootstrap, "
-                   f"offset of a box bottom (default: {cs.robot_radius:g})")
+                   help=f"m, the robot's footprint: clearance of the heading bootstrap and "
+                   f"of the geometric planner, offset of a box bottom (default: "
+                   f"{cs.robot_radius:g})")
+    t.add_argument("--safety-margin", type=nonnegative_float, default=cs.safety_margin,
+                   help=f"m the geometric planner keeps beyond --robot-radius (its retry where "
+                   f"nothing makes progress: none); raise it by the localisation error, e.g. "
+                   f"with a YOLO box (default: {cs.safety_margin:g})")
     t.add_argument("--creep-distance", type=positive_float, default=cs.creep_distance,
                    help=f"m, the most the heading bootstrap drives straight ahead, only where "
-                   f"the floor is free that far (+ robot radius) in every direction (default: "
-                   f"{cs.creep_distance:g}, at most 1)")
+                   f"the floor is free that far (+ robot radius) in every direction, shortened "
+                   f"to the free floor (default: {cs.creep_distance:g}, 0.05 to 1)")
     t.add_argument("--creep-speed", type=positive_float, default=cs.creep_speed,
                    help=f"m/s of the heading bootstrap's creep (default: {cs.creep_speed:g}, "
                    "at most 0.2)")

@@ -58,6 +58,7 @@ class ControlSettings:
     retry_after: float = 1.0        # s after a failed plan before the next try
     max_missed_frames: int = 3      # frames the robot track bridges when the robot is not found
     robot_radius: float = 0.2       # m: the robot's footprint (bootstrap clearance, box anchor)
+    safety_margin: float = 0.05     # m beyond robot_radius the geometric planner keeps
     creep_distance: float = 0.2     # m: the most the heading bootstrap drives the robot
     creep_speed: float = 0.05       # m/s: the heading bootstrap's straight creep
     gains: dict[str, float] = field(default_factory=dict)  # PathTracker overrides
@@ -68,10 +69,10 @@ class ControlSettings:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise InputError(f"{name}: must be a positive number, got {v!r}")
-        if not (isinstance(self.robot_radius, int | float) and math.isfinite(self.robot_radius)
-                and self.robot_radius >= 0):
-            raise InputError(f"robot_radius: must be a number >= 0 (m), got "
-                             f"{self.robot_radius!r}")
+        for name in ("robot_radius", "safety_margin"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+                raise InputError(f"{name}: must be a number >= 0 (m), got {v!r}")
         if self.creep_speed > 0.2:
             raise InputError(f"creep_speed: the heading bootstrap creeps; at most 0.2 m/s, "
                              f"got {self.creep_speed!r}")

@@ -95,10 +95,11 @@ def _ros_time(stamp: Any) -> float:
 
 
 def run_tpv_node(options: NodeOptions, settings: ControlSettings,
-                 make_planner: Callable[[Calibration], Any],
+                 make_planner: Callable[[Calibration, ControlSettings], Any],
                  ros_args: list[str] | None = None) -> int:
     """Run the node until SIGINT / SIGTERM; publishes a zero command on the way out.
-    ``make_planner(calibration)`` builds the planner once the calibration is read; a
+    ``make_planner(calibration, settings)`` builds the planner once the calibration is read
+    (``settings`` as the ROS parameters left them: robot_radius, safety_margin); a
     calibration that cannot be read is logged once, the robot is held stopped and the folder
     is read again every ``CALIBRATION_RETRY`` s (the node keeps running)."""
     rclpy = rclpy_module()
@@ -143,7 +144,7 @@ def run_tpv_node(options: NodeOptions, settings: ControlSettings,
             st["tried"] = time.monotonic()
             try:
                 cal = load_calibration(options.calibration)
-                planner = make_planner(cal)
+                planner = make_planner(cal, settings)
                 ctl = TPVController(cal, planner, settings, clock=now, log=log.error,
                                     on_plan=on_plan)
                 st["locator"] = (make_yolo_locator(options) if options.robot_source == "yolo"
@@ -363,6 +364,7 @@ def _declare(node: Any, o: NodeOptions, s: ControlSettings) -> tuple[NodeOptions
                            max_missed_frames=int(get("max_missed_frames",
                                                      s.max_missed_frames)),
                            robot_radius=float(get("robot_radius", float(s.robot_radius))),
+                           safety_margin=float(get("safety_margin", float(s.safety_margin))),
                            creep_distance=float(get("creep_distance", float(s.creep_distance))),
                            creep_speed=float(get("creep_speed", float(s.creep_speed))),
                            gains=s.gains)
