@@ -134,10 +134,10 @@ def test_compressed_image_pose_and_goal_topics_twist_stamped_in_a_namespace(tmp_
     assert r["rc"] == 0 and r["cmds_after"] and r["cmds_after"][-1] == [0.0, 0.0], r
 
 
-def test_yolo_robot_source_bootstraps_the_heading_and_tracks(tmp_path) -> None:
+def test_yolo_robot_source_bootstraps_the_heading_and_reaches_the_goal(tmp_path) -> None:
     """``ros tpv --robot-source yolo --yolo-weights W.pt`` learns the heading of the sim robot
-    of ``ros sim-tpv`` by the bootstrap's creep, then tracks its plan without a collision
-    (reaching the goal is not asserted, see below). W.pt is a real, untrained YOLOv8n the test
+    of ``ros sim-tpv`` by the bootstrap's creep, then tracks its plan to the goal without a
+    collision. W.pt is a real, untrained YOLOv8n the test
     builds (no download); ultralytics.YOLO loads it and YoloLocator reads real Results/Boxes,
     but an untrained model detects nothing, so the one replaced piece is ``Model.predict``:
     tests/yolo_boundary.py answers with the box of the robot found in the image by background
@@ -160,13 +160,11 @@ def test_yolo_robot_source_bootstraps_the_heading_and_tracks(tmp_path) -> None:
         assert what in bad[k]["status"][0]["error"], bad[k]["status"]
         assert bad[k]["stderr"].count(what) == 1, (k, bad[k]["stderr"])
     # the closed loop: the heading learned by the creep, nothing but the creep before the heading
-    # is known, no collision.
-    # Reaching the goal is NOT asserted: on a loaded machine the robot missed the goal in 2 of 9
-    # runs (the issue's note; likely cause, not verified: with position-only fixes the heading
-    # is carried by the commanded twist while the robot turns in place). The ArUco closed loop
-    # above asserts reaching.
-    assert r["sim"] is not None and r["sim_rc"] in (0, 1), (r["sim_rc"], r["tpv_err"], r["_logs"])
-    assert not r["sim"]["collided"], r["sim"]
+    # is known, the goal reached (the sim exits 0) without a collision within 3 minutes of
+    # simulated time. (It missed in 2 of 10 runs before the robot track's chord correction and
+    # the tracker's aim: the trace below shows the node's pose against the sim's.)
+    assert r["sim_rc"] == 0, (r["sim"], r["tpv_err"], r["trace"][-5:], r["_logs"])
+    assert r["sim"]["reached"] and not r["sim"]["collided"] and r["sim"]["t"] <= 180, r["sim"]
     assert r["moving_cmds"] > 0, r
     assert "bootstrapping" in r["states"] and "tracking" in r["states"], r["states"]
     assert {"creep", "known"} <= set(r["headings"]), r["headings"]

@@ -366,11 +366,13 @@ class TPVController:
     ``clock()`` gives the time in seconds (the node's ROS clock); ``on_plan(plan, waypoints
     floor [n, 2], waypoints image [n, 2], observation)`` is called on the worker after each
     plan (to publish ``plan`` and ``annotated_image``); ``log(message)`` receives each
-    distinct error once, until the error clears.
+    distinct error once, until the error clears; ``info(message)`` (default: ``log``) the
+    normal events worth a line (the heading bootstrap's result).
     """
 
     def __init__(self, cal: Calibration, planner: TPVPlannerProtocol, settings: ControlSettings,
                  *, clock: Callable[[], float], log: Callable[[str], None] = print,
+                 info: Callable[[str], None] | None = None,
                  on_plan: Callable[..., None] | None = None,
                  keypoints: KeypointParams | None = None) -> None:
         if cal.floor_mask is None:
@@ -382,6 +384,7 @@ class TPVController:
         self.keypoints = keypoints or KeypointParams.default(cal.width, cal.height)
         self._clock = clock
         self._log = log
+        self._info = info or log
         self._on_plan = on_plan
         self._lock = threading.Lock()
         self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="planner")
@@ -624,7 +627,7 @@ class TPVController:
             if not self.track.lost:
                 self.track.set_heading(boot.heading)
             self._heading_known = True
-            self._log(f"heading bootstrap: heading {math.degrees(boot.heading):.1f} deg "
+            self._info(f"heading bootstrap: heading {math.degrees(boot.heading):.1f} deg "
                       f"from a creep of {boot.creep:.3g} m; tracking")
             robot_floor = (boot.position[0], boot.position[1], boot.heading)
             self._handover = (obs.stamp, robot_floor)

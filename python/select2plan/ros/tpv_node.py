@@ -146,7 +146,7 @@ def run_tpv_node(options: NodeOptions, settings: ControlSettings,
                 cal = load_calibration(options.calibration)
                 planner = make_planner(cal, settings)
                 ctl = TPVController(cal, planner, settings, clock=now, log=log.error,
-                                    on_plan=on_plan)
+                                    info=log.info, on_plan=on_plan)
                 st["locator"] = (make_yolo_locator(options) if options.robot_source == "yolo"
                                  else locator_for(cal))
                 st["goal"] = LastSeenGoal(lambda image: _detect_goal(image, cal))
