@@ -19,9 +19,11 @@
 //!   exact argmax. Usually only a handful of rows are touched per step instead of the whole memory.
 //! * Re-evaluations run in small parallel batches; each one reads a row once and catches it up on
 //!   the selections it missed, so the total work never exceeds the plain incremental algorithm's.
-//!   The frontier is a heap of blocks of 32 positions (keyed by their best key), and a catch-up
-//!   stops once the row's score is below the next block's key (its score is then still an upper
-//!   bound, with the remaining dots left for later).
+//!   The frontier is a heap of blocks of 32 positions (keyed by their best key); a batch pops
+//!   blocks until it holds enough rows to refresh (1, 2, 4, ... up to 2048 while the top stays
+//!   stale: each batch is one parallel step), and a catch-up stops once the row's score is below
+//!   the next block's key (its score is then still an upper bound, with the remaining dots left
+//!   for later).
 //! * **Group bounds** ([`Groups`]), for the episodes of near-duplicate frames a robot's memory is
 //!   made of: rows come in groups of 32 (positions for `mmr`, set up in the refresh pass from
 //!   the same read of each row; rows for a `MemoryIndex`, at build) with a centre and an angular
@@ -30,6 +32,10 @@
 //!   cos(max(0, t(c,p) - r))`. The lower bound settles the stale rows of a group a pick has
 //!   knocked down without reading them; the upper bound skips the picks that cannot raise a
 //!   row's `max sim`. Both are rigorous in float (margins in [`Groups`]), so picks are unchanged.
+//!   Where they do not pay, they are not used: `mmr` sets them up only where a sample of groups
+//!   shows tight ones (`groups_look_tight`), and the lazy phase drops them once they settle
+//!   fewer than one in five of the rows tried (`refresh_blocks`); either only changes which rows
+//!   are read.
 //!
 //! [`crate::index::MemoryIndex`] replaces the first pass by one over an int8 sketch (a quarter of
 //! the bytes) and, for float32 storage, the second by one over an f16 copy (half), both with
@@ -550,8 +556,11 @@ pub(crate) struct Engine<'a, R: Rows> {
     pub sel_vecs: Vec<Vec<f32>>,
     /// `1 / |sel_vecs[j]|` (f64 from an f32 squared norm), for the group bounds.
     pub sel_inv: Vec<f64>,
-    /// Group bounds, where the caller set them up (cosine, lambda < 1).
+    /// Group bounds, where the caller set them up (cosine, lambda < 1) and until they are
+    /// dropped as not paying (see `refresh_blocks`).
     pub groups: Option<Groups>,
+    /// Rows the lazy phase tried a group bound on.
+    group_tries: usize,
     pub out: Selection,
     pub stats: Stats,
 }
@@ -638,6 +647,31 @@ fn refresh_slot<R: Rows, S: Fn(usize, f32) -> bool>(
     score(lambda, slot.rel, slot.maxsim, sel_vecs.len())
 }
 
+/// `1 / |row|` of position `p` where the engine keeps inverse norms (`mmr` under cosine), else 1.
+#[inline]
+fn inv_at(inv_norm: &[f32], p: usize) -> f32 {
+    if inv_norm.is_empty() {
+        1.0
+    } else {
+        inv_norm[p]
+    }
+}
+
+/// [`refresh_slot`] caught up on every selection (no stop, no skip): the exact score.
+#[inline]
+fn refresh_exact<R: Rows>(
+    rows: &R,
+    g: usize,
+    inv: f32,
+    q: &[f32],
+    lambda: f32,
+    sel_vecs: &[Vec<f32>],
+    slot: &mut Slot,
+) -> f32 {
+    let stop = f32::NEG_INFINITY;
+    refresh_slot(rows, g, inv, q, lambda, sel_vecs, slot, stop, no_skip)
+}
+
 impl<'a, R: Rows> Engine<'a, R> {
     /// An engine over `m` positions with fresh (pooled) buffers.
     #[allow(clippy::too_many_arguments)]
@@ -664,6 +698,7 @@ impl<'a, R: Rows> Engine<'a, R> {
             sel_vecs: Vec::new(),
             sel_inv: Vec::new(),
             groups: None,
+            group_tries: 0,
             out: Selection::default(),
             stats: Stats::default(),
         }
@@ -677,11 +712,7 @@ impl<'a, R: Rows> Engine<'a, R> {
 
     #[inline]
     fn inv(&self, p: usize) -> f32 {
-        if self.sc.inv_norm.is_empty() {
-            1.0
-        } else {
-            self.sc.inv_norm[p]
-        }
+        inv_at(&self.sc.inv_norm, p)
     }
 
     #[inline]
@@ -752,22 +783,7 @@ impl<'a, R: Rows> Engine<'a, R> {
                         continue;
                     }
                     let g = gidx(cand, p);
-                    let inv = if inv_norm.is_empty() {
-                        1.0
-                    } else {
-                        inv_norm[p]
-                    };
-                    let s = refresh_slot(
-                        rows,
-                        g,
-                        inv,
-                        q,
-                        lambda,
-                        sel_vecs,
-                        slot,
-                        f32::NEG_INFINITY,
-                        no_skip,
-                    );
+                    let s = refresh_exact(rows, g, inv_at(inv_norm, p), q, lambda, sel_vecs, slot);
                     *key = s;
                     count += 1;
                     best = best.max(Some(Entry {
@@ -801,22 +817,8 @@ impl<'a, R: Rows> Engine<'a, R> {
                         continue;
                     }
                     let p = base + o;
-                    let inv = if inv_norm.is_empty() {
-                        1.0
-                    } else {
-                        inv_norm[p]
-                    };
-                    *key = refresh_slot(
-                        rows,
-                        gidx(cand, p),
-                        inv,
-                        q,
-                        lambda,
-                        sel_vecs,
-                        slot,
-                        f32::NEG_INFINITY,
-                        no_skip,
-                    );
+                    let inv = inv_at(inv_norm, p);
+                    *key = refresh_exact(rows, gidx(cand, p), inv, q, lambda, sel_vecs, slot);
                 }
             });
         self.stats.full_passes += 1;
@@ -843,15 +845,26 @@ impl<'a, R: Rows> Engine<'a, R> {
         block_best(&self.sc.keys, self.cand, b)
     }
 
+    /// How many rows of block `b` a refresh against `next` would touch (see `refresh_blocks`).
+    fn stale_at_or_above(&self, b: usize, next: f32) -> usize {
+        let end = ((b + 1) * BLOCK).min(self.sc.keys.len());
+        (b * BLOCK..end)
+            .filter(|&p| {
+                let key = self.sc.keys[p];
+                key >= next && key != f32::NEG_INFINITY && !self.is_current(p)
+            })
+            .count()
+    }
+
     /// Lazy greedy selection from the current keys until `k` picks or no candidates remain.
     ///
     /// The frontier is a max-heap of blocks of [`BLOCK`] positions, each keyed by its best key
     /// (a small heap: m / 32 entries). A block at the top whose best row is current holds the
-    /// exact argmax, which is selected. Otherwise the top blocks are popped (a batch, doubling
-    /// while the top stays stale) and their rows whose keys reach the next block's key are
-    /// brought up to date in parallel: first by their group's bound (no read of the row), then,
-    /// if still at or above it, exactly (stopping short once below it); the blocks go back in
-    /// with their new best keys.
+    /// exact argmax, which is selected. Otherwise the top blocks are popped until their rows
+    /// whose keys reach the next block's key number a batch (doubling while the top stays stale,
+    /// up to [`MAX_BATCH_ROWS`]), and those rows are brought up to date in parallel: first by
+    /// their group's bound (no read of the row), then, if still at or above it, exactly
+    /// (stopping short once below it); the blocks go back in with their new best keys.
     pub fn run_lazy(&mut self) {
         let nb = self.sc.keys.len().div_ceil(BLOCK);
         let (keys, cand) = (&self.sc.keys, self.cand);
@@ -865,7 +878,10 @@ impl<'a, R: Rows> Engine<'a, R> {
         while self.out.indices.len() < self.k {
             batch.clear();
             let mut pick = None;
-            while batch.len() < want {
+            // Rows of the popped blocks at or above the next key (counted against the key
+            // after each pop: an undercount, as the next key only falls).
+            let mut rows = 0usize;
+            while rows < want && batch.len() < MAX_BATCH_BLOCKS {
                 let Some(&top) = heap.peek() else {
                     break;
                 };
@@ -876,7 +892,10 @@ impl<'a, R: Rows> Engine<'a, R> {
                     break;
                 }
                 heap.pop();
-                batch.push(top.pos as usize / BLOCK);
+                let b = top.pos as usize / BLOCK;
+                batch.push(b);
+                let next = heap.peek().map_or(f32::NEG_INFINITY, |e| e.score);
+                rows += self.stale_at_or_above(b, next);
             }
             if let Some(top) = pick {
                 heap.pop();
@@ -892,7 +911,7 @@ impl<'a, R: Rows> Engine<'a, R> {
             let next = heap.peek().map_or(f32::NEG_INFINITY, |e| e.score);
             self.refresh_blocks(&batch, next);
             heap.extend(batch.iter().filter_map(|&b| self.block_best(b)));
-            want = (want * 2).min(64);
+            want = (want * 2).min(MAX_BATCH_ROWS);
         }
     }
 
@@ -900,6 +919,10 @@ impl<'a, R: Rows> Engine<'a, R> {
     /// up to date: by their group's bound where it brings them below their key, else exactly,
     /// stopping short once below `next` (such a row cannot be picked before that block is looked
     /// at; see `refresh_slot`). Keys get the new scores (exact or upper bounds).
+    ///
+    /// Where the group bounds settle few of the rows they are tried on (memories whose
+    /// neighbouring rows are alike but not alike enough, see [`GROUP_TRIAL`]), they are dropped
+    /// for the rest of the call: they only decide which rows are read, never a score.
     fn refresh_blocks(&mut self, blocks: &[usize], next: f32) {
         let m = self.sc.keys.len();
         let mut work: Vec<(usize, Slot, f32)> = Vec::new();
@@ -914,24 +937,23 @@ impl<'a, R: Rows> Engine<'a, R> {
         let (rows, q, lambda, cand) = (self.rows, self.q, self.lambda, self.cand);
         let (sel_vecs, sel_inv, groups) = (&self.sel_vecs, &self.sel_inv, self.groups.as_ref());
         let inv_norm = &self.sc.inv_norm;
-        // Returns 1 where the row was read (0: settled by its group's bound).
-        let one = |(p, slot, key): &mut (usize, Slot, f32)| -> usize {
+        // Returns (1 where the row was read (0: settled by its group's bound), 1 where its
+        // group's bound was tried).
+        let one = |(p, slot, key): &mut (usize, Slot, f32)| -> (usize, usize) {
             let g = gidx(cand, *p);
+            let mut tried = 0;
             if let Some(gr) = groups {
                 if let Some(ub) = group_ub(gr, rows, sel_vecs, sel_inv, lambda, g, *p, slot) {
+                    tried = 1;
                     if ub < *key {
                         *key = ub;
                         if ub < next {
-                            return 0;
+                            return (0, 1);
                         }
                     }
                 }
             }
-            let inv = if inv_norm.is_empty() {
-                1.0
-            } else {
-                inv_norm[*p]
-            };
+            let inv = inv_at(inv_norm, *p);
             *key = match groups {
                 Some(gr) => {
                     let gi = if gr.by_row { g } else { *p } / GROUP;
@@ -940,21 +962,50 @@ impl<'a, R: Rows> Engine<'a, R> {
                 }
                 None => refresh_slot(rows, g, inv, q, lambda, sel_vecs, slot, next, no_skip),
             };
-            1
+            (1, tried)
         };
-        let reads: usize = if work.len() < PAR_BATCH {
-            work.iter_mut().map(one).sum()
+        let add = |a: (usize, usize), b: (usize, usize)| (a.0 + b.0, a.1 + b.1);
+        let (reads, tried) = if work.len() < PAR_BATCH {
+            work.iter_mut().map(one).fold((0, 0), add)
         } else {
-            work.par_iter_mut().with_min_len(8).map(one).sum()
+            work.par_iter_mut()
+                .with_min_len(8)
+                .map(one)
+                .reduce(|| (0, 0), add)
         };
+        let settled = work.len() - reads;
         self.stats.lazy_evals += reads;
-        self.stats.group_settled += work.len() - reads;
+        self.stats.group_settled += settled;
+        self.group_tries += tried;
+        if self.groups.is_some()
+            && self.group_tries >= GROUP_TRIAL
+            && self.stats.group_settled * GROUP_MIN_SETTLED < self.group_tries
+        {
+            self.groups = None;
+            self.stats.groups_dropped = true;
+        }
         for (p, slot, key) in work {
             self.sc.slots[p] = slot;
             self.sc.keys[p] = key;
         }
     }
 }
+
+/// The lazy phase's batches grow to this many rows to refresh (each batch is one parallel
+/// step). On the masked near-duplicate memory of `benches/memory_bench.py` (scenario D), 2048
+/// halves the parallel steps of 512 (~60 instead of ~120 per call) for the same rows read.
+const MAX_BATCH_ROWS: usize = 2048;
+
+/// ... and to at most this many blocks (the rows of a block at or above the next key are
+/// counted as its blocks are popped).
+const MAX_BATCH_BLOCKS: usize = 1024;
+
+/// Group bounds are judged after this many tries (rows whose group has a bound) in the lazy
+/// phase, and dropped for the rest of the call if they settled fewer than one try in
+/// [`GROUP_MIN_SETTLED`]: a try costs atomics and, per group and new pick, a dot of its centre,
+/// so a bound that rarely saves a read costs more than it saves.
+const GROUP_TRIAL: usize = 4096;
+const GROUP_MIN_SETTLED: usize = 5;
 
 /// Positions per block of the lazy frontier.
 pub(crate) const BLOCK: usize = 32;
@@ -999,6 +1050,8 @@ pub struct Stats {
     pub full_passes: usize,
     /// Stale rows that their group's bound kept below the frontier without a read.
     pub group_settled: usize,
+    /// Whether the group bounds were dropped during the lazy phase as settling too few rows.
+    pub groups_dropped: bool,
 }
 
 /// [`mmr`] plus its [`Stats`].
@@ -1130,6 +1183,9 @@ fn run_f32(
 /// Pass 2 of `mmr` under cosine (one pick so far), fused with the group set-up: each row is read
 /// once for its similarity to the pick and its cosine to its group's centre (the middle position
 /// of its [`GROUP`] positions), which gives the group's angular radius (see [`Groups`]).
+///
+/// Where a sample of the groups shows that few are tight ([`groups_look_tight`]), the bounds
+/// could not settle rows and would only cost their centre dots: plain pass 2, no groups.
 fn refresh_with_groups(eng: &mut Engine<'_, F32Rows<'_>>, rows: &F32Rows<'_>) {
     let (cand, lambda) = (eng.cand, eng.lambda);
     let m = eng.sc.slots.len();
@@ -1137,6 +1193,10 @@ fn refresh_with_groups(eng: &mut Engine<'_, F32Rows<'_>>, rows: &F32Rows<'_>) {
     let centre: Vec<u32> = (0..ngroups)
         .map(|gi| gidx(cand, (gi * GROUP + GROUP / 2).min(m - 1)) as u32)
         .collect();
+    if !groups_look_tight(rows, cand, &eng.sc.inv_norm, &centre) {
+        eng.full_refresh();
+        return;
+    }
     let mut inv_c = vec![0f64; ngroups];
     let mut radius = vec![0f32; ngroups];
     let eta_a = 4.0 * dot_gamma(eng.dim);
@@ -1195,6 +1255,42 @@ fn refresh_with_groups(eng: &mut Engine<'_, F32Rows<'_>>, rows: &F32Rows<'_>) {
         eng.dim,
         dot_gamma(eng.dim),
     ));
+}
+
+/// Groups sampled by [`groups_look_tight`].
+const SAMPLE_GROUPS: usize = 32;
+
+/// A group angular radius (radians) up to which the bounds settle rows on the memories measured
+/// (episodes of drifting frames: 0.03-0.09; near-duplicates stored in random order, as in
+/// `benches/memory_bench.py`: 0.30 and up, where they settle few rows and save no reads).
+const TIGHT_RADIUS: f64 = 0.25;
+
+/// Whether at least a quarter of [`SAMPLE_GROUPS`] groups spread over the positions have an
+/// angular radius of at most [`TIGHT_RADIUS`] (an estimate: it only decides whether the group
+/// bounds are set up, which changes which rows are read, never a score). Costs one dot per row of
+/// the sample (~1/100 of a pass at 100k rows).
+fn groups_look_tight(
+    rows: &F32Rows<'_>,
+    cand: Option<&[u32]>,
+    inv_norm: &[f32],
+    centre: &[u32],
+) -> bool {
+    let (m, ng) = (inv_norm.len(), centre.len());
+    let ns = SAMPLE_GROUPS.min(ng);
+    let tight = (0..ns)
+        .filter(|&s| {
+            // The golden-ratio sequence: spread out, and in step with no period of the layout
+            // (evenly spaced groups can fall on every episode boundary).
+            let gi = (((s + 1) as f64 * 0.618_033_988_749_895).fract() * ng as f64) as usize;
+            let c = rows.row(centre[gi] as usize);
+            let icg = 1.0 / (kernels::dot(c, c) as f64).sqrt();
+            let cmin = (gi * GROUP..((gi + 1) * GROUP).min(m))
+                .map(|p| kernels::dot(rows.row(gidx(cand, p)), c) as f64 * inv_norm[p] as f64 * icg)
+                .fold(1.0, f64::min);
+            cmin.clamp(-1.0, 1.0).acos() <= TIGHT_RADIUS
+        })
+        .count();
+    4 * tight >= ns
 }
 
 /// The error for a row whose arithmetic is not finite, naming what is wrong with it.

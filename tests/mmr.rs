@@ -425,3 +425,85 @@ fn group_bounds_engage_on_episodes() {
     let (_, st) = mmr_with_stats(&c, n, dim, &q, 20, 0.5, None, Metric::Cosine).unwrap();
     assert_eq!(st.group_settled, 0, "{st:?}");
 }
+
+/// A memory shaped like `benches/memory_bench.py`'s with a classical embedder: `bases` base
+/// frames sharing a large positive component (high cosines between everything), each stored many
+/// times with small noise, in random order (so no run of rows is an episode) except for the
+/// first `runs` rows, stored in runs of 64 copies of one base.
+fn near_duplicates_shuffled(
+    n: usize,
+    dim: usize,
+    bases: usize,
+    runs: usize,
+    seed: u64,
+) -> (Vec<f32>, Vec<usize>) {
+    let mut r = Rng(seed | 1);
+    let common: Vec<f32> = (0..dim).map(|_| 1.0 + 0.5 * r.next()).collect();
+    let base: Vec<f32> = (0..bases * dim)
+        .map(|i| common[i % dim] + 0.6 * r.next())
+        .collect();
+    let mut out = vec![0f32; n * dim];
+    let mut which = vec![0usize; n];
+    for i in 0..n {
+        let b = if i < runs {
+            i / 64 % bases
+        } else {
+            ((r.next() + 1.0) * 1e6) as usize % bases
+        };
+        which[i] = b;
+        for j in 0..dim {
+            out[i * dim + j] = base[b * dim + j] + 0.05 * r.next();
+        }
+    }
+    (out, which)
+}
+
+/// Scenario D on such a memory (a quarter of the bases masked out): where a third of the rows
+/// come in runs, the group bounds settle some rows and are then dropped part-way as settling too
+/// few, while the batches grow to hundreds of rows; with no runs, `mmr` sets up no groups at all.
+/// Either way the picks are the textbook greedy's, for `mmr` and the index.
+#[test]
+fn dropped_group_bounds_keep_the_picks() {
+    let (n, dim) = (20_000, 48);
+    for runs in [n / 3, 0] {
+        let (e, which) = near_duplicates_shuffled(n, dim, 400, runs, 9);
+        let other: Vec<usize> = (0..n).filter(|&i| which[i] % 4 != 1).collect();
+        let other_i64: Vec<i64> = other.iter().map(|&i| i as i64).collect();
+        let f32_idx = MemoryIndex::new(&e, n, dim, Metric::Cosine, DType::F32).unwrap();
+        let mut r = Rng(5);
+        let (mut dropped, mut kept) = ([0usize; 2], [0usize; 2]);
+        for qi in 0..3 {
+            let mut q = e[(qi * 997 % n) * dim..(qi * 997 % n + 1) * dim].to_vec();
+            q.iter_mut().for_each(|x| *x += 0.05 * r.next());
+            for k in [10usize, 50] {
+                let ctx = format!("runs {runs} q{qi} k{k}");
+                let want = reference_fast(&e, dim, &q, k, 0.5, &other);
+                let c = Some(&other_i64[..]);
+                let (got, st) = mmr_with_stats(&e, n, dim, &q, k, 0.5, c, Metric::Cosine).unwrap();
+                assert_matches(&got.indices, &got.scores, &want, 1e-5, &ctx);
+                if runs == 0 {
+                    assert_eq!(st.group_settled, 0, "{ctx} {st:?}");
+                }
+                let (got2, st2) = f32_idx.mmr_with_stats(&q, k, 0.5, c).unwrap();
+                assert_matches(
+                    &got2.indices,
+                    &got2.scores,
+                    &want,
+                    1e-5,
+                    &format!("{ctx} idx"),
+                );
+                for (i, st) in [st, st2].iter().enumerate() {
+                    if st.groups_dropped && st.group_settled > 0 {
+                        dropped[i] += 1;
+                    } else if !st.groups_dropped {
+                        kept[i] += 1;
+                    }
+                }
+            }
+        }
+        if runs > 0 {
+            assert!(dropped[0] > 0 && dropped[1] > 0, "dropped {dropped:?}");
+            assert!(kept[0] > 0 && kept[1] > 0, "kept {kept:?}");
+        }
+    }
+}
