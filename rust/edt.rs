@@ -58,6 +58,12 @@ impl<'a> Mask<'a> {
         self.width
     }
 
+    /// Row `r` of the mask (non-zero = floor).
+    #[inline]
+    pub(crate) fn row(&self, r: usize) -> &'a [u8] {
+        &self.data[r * self.width..(r + 1) * self.width]
+    }
+
     /// Whether pixel (row `r`, column `c`) is floor.
     #[inline]
     pub(crate) fn floor(&self, r: usize, c: usize) -> bool {

@@ -52,7 +52,12 @@
 //! reached by Gauss-Seidel sweeps over the rows (see [`sweeps`]), which read memory in order
 //! and vectorise; a scene settles in a few sweeps. A maze that needs more than [`MAX_SWEEPS`]
 //! falls back to Dijkstra on the same graph ([`dijkstra`]: a ring of unit buckets in pixels, a
-//! radix heap in floor units). Both are exact on the graph and agree (a test).
+//! radix heap in floor units). Both are exact on the graph and agree (a test). In floor units a
+//! pixel's pull starts from its own distance and, with AVX2, takes a move's square root only
+//! where the squared cost shows that the move may be shorter ([`pull_floor_avx2`]), so settled
+//! rows cost no square roots; the along-row passes scan for the first pixel they change. Every
+//! shortcut computes the same float operations as the plain loops (tests compare bit for bit),
+//! so the result is the same on every path and machine.
 
 use crate::edt::Mask;
 use crate::error::{CoreError, Result};
@@ -230,9 +235,15 @@ pub fn geodesic_distance(mask: &Mask<'_>, params: &GeodesicParams) -> Result<Vec
                     "maps the goal to a non-finite floor point",
                 ));
             }
-            check_floor_in_front(mask, &fm)?;
-            Some(fm)
+            // Laid out for the longest refined move (the padding the stencil most often needs).
+            let pts =
+                floor_points_checked(mask, &fm, [gc as f64, gr as f64], MAX_REFINED_NORM as usize)?;
+            Some((fm, pts))
         }
+    };
+    let (map, pts) = match map {
+        Some((fm, pts)) => (Some(fm), Some(pts)),
+        None => (None, None),
     };
 
     let blocked = blocked_by_clearance(mask, clearance, map.as_ref());
@@ -289,9 +300,10 @@ pub fn geodesic_distance(mask: &Mask<'_>, params: &GeodesicParams) -> Result<Vec
                 }
             }
         });
-    let coords = map
-        .as_ref()
-        .map(|fm| floor_points(mask, fm, [gc as f64, gr as f64], pad, wp, hp));
+    let coords = pts.map(|(xs, ys)| {
+        let from = MAX_REFINED_NORM as usize;
+        (repad(xs, h, w, from, pad), repad(ys, h, w, from, pad))
+    });
     // In floor units every move is worth trying from an interior pixel (the refinement added
     // them for the open floor).
     let short = if map.is_some() { dirs.len() } else { short };
@@ -466,20 +478,44 @@ fn interior_flags(passable: &[u8], hp: usize, wp: usize, radius: usize) -> Vec<u
     interior
 }
 
-/// Refuses a floor pixel that maps behind the camera (across the horizon from the goal).
-fn check_floor_in_front(mask: &Mask<'_>, fm: &FloorMap) -> Result<()> {
+/// Floor points of every floor pixel's centre on a grid padded by `pad` pixels (row-major
+/// `(height + 2 pad) x (width + 2 pad)`), as float32 x and y arrays relative to the goal's floor
+/// point (small numbers: float32 keeps about 1e-7 of them), 0 at non-floor pixels and in the
+/// padding; refuses a floor pixel that maps behind the camera (across the horizon from the
+/// goal) or to infinity, naming the first in row-major order. The same arithmetic as
+/// [`FloorMap::map`], written branch-free so that a row vectorises.
+fn floor_points_checked(
+    mask: &Mask<'_>,
+    fm: &FloorMap,
+    goal: [f64; 2],
+    pad: usize,
+) -> Result<(Vec<f32>, Vec<f32>)> {
     let (h, w) = (mask.height(), mask.width());
-    let bad = (0..h)
-        .into_par_iter()
-        .map(|r| {
-            (0..w)
-                .find(|&c| mask.floor(r, c) && fm.map(c as f64, r as f64).is_none())
+    let (hp, wp) = (h + 2 * pad, w + 2 * pad);
+    let origin = fm.map(goal[0], goal[1]).unwrap_or([0.0, 0.0]);
+    let mut xs = vec![0f32; hp * wp];
+    let mut ys = vec![0f32; hp * wp];
+    let bad = xs
+        .par_chunks_mut(wp)
+        .zip(ys.par_chunks_mut(wp))
+        .enumerate()
+        .skip(pad)
+        .take(h)
+        .map(|(rp, (rx, ry))| {
+            let r = rp - pad;
+            let row = mask.row(r);
+            let (rx, ry) = (&mut rx[pad..pad + w], &mut ry[pad..pad + w]);
+            let any_bad = floor_points_row(&fm.h, fm.side, origin, r as f64, row, rx, ry);
+            // The first bad pixel, by the map itself (rare: an error follows).
+            any_bad
+                .then(|| (0..w).find(|&c| row[c] != 0 && fm.map(c as f64, r as f64).is_none()))
+                .flatten()
                 .map(|c| (r, c))
         })
         .find_first(Option::is_some)
         .flatten();
     match bad {
-        None => Ok(()),
+        None => Ok((xs, ys)),
         Some((r, c)) => Err(CoreError::invalid(
             "floor_homography",
             format!(
@@ -490,38 +526,89 @@ fn check_floor_in_front(mask: &Mask<'_>, fm: &FloorMap) -> Result<()> {
     }
 }
 
-/// Floor points of every floor pixel's centre on the padded grid, as float32 x and y arrays
-/// relative to the goal's floor point (small numbers: float32 keeps about 1e-7 of them); all
-/// floor pixels are in front of the camera (checked before).
-fn floor_points(
-    mask: &Mask<'_>,
-    fm: &FloorMap,
-    goal: [f64; 2],
-    pad: usize,
-    wp: usize,
-    hp: usize,
-) -> (Vec<f32>, Vec<f32>) {
-    let (h, w) = (mask.height(), mask.width());
-    let origin = fm.map(goal[0], goal[1]).unwrap_or([0.0, 0.0]);
-    let mut xs = vec![0f32; hp * wp];
-    let mut ys = vec![0f32; hp * wp];
-    xs.par_chunks_mut(wp)
-        .zip(ys.par_chunks_mut(wp))
-        .enumerate()
-        .skip(pad)
+/// One row `y` of [`floor_points_checked`]: the floor points of its floor pixels (`mask` the
+/// row), 0 elsewhere; whether some floor pixel maps behind the camera or to infinity.
+fn floor_points_row(
+    m: &[f64; 9],
+    side: f64,
+    origin: [f64; 2],
+    y: f64,
+    mask: &[u8],
+    rx: &mut [f32],
+    ry: &mut [f32],
+) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: AVX2 is present (checked above).
+        return unsafe { floor_points_row_avx2(m, side, origin, y, mask, rx, ry) };
+    }
+    floor_points_row_body(m, side, origin, y, mask, rx, ry)
+}
+
+/// [`floor_points_row`] compiled for AVX2 (the same operations, four lanes of f64).
+///
+/// # Safety
+/// AVX2 must be available.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn floor_points_row_avx2(
+    m: &[f64; 9],
+    side: f64,
+    origin: [f64; 2],
+    y: f64,
+    mask: &[u8],
+    rx: &mut [f32],
+    ry: &mut [f32],
+) -> bool {
+    floor_points_row_body(m, side, origin, y, mask, rx, ry)
+}
+
+/// The arithmetic of [`FloorMap::map`], branch-free so that it vectorises.
+#[inline(always)]
+fn floor_points_row_body(
+    m: &[f64; 9],
+    side: f64,
+    origin: [f64; 2],
+    y: f64,
+    mask: &[u8],
+    rx: &mut [f32],
+    ry: &mut [f32],
+) -> bool {
+    let n = mask.len().min(rx.len()).min(ry.len());
+    let (mask, rx, ry) = (&mask[..n], &mut rx[..n], &mut ry[..n]);
+    let mut bad = false;
+    for (c, ((ox, oy), &f)) in rx.iter_mut().zip(ry.iter_mut()).zip(mask).enumerate() {
+        // Columns fit an i32 (the grid has fewer than 2^32 pixels); i32 -> f64 vectorises.
+        let x = c as i32 as f64;
+        let wv = m[6] * x + m[7] * y + m[8];
+        let fx = (m[0] * x + m[1] * y + m[2]) / wv;
+        let fy = (m[3] * x + m[4] * y + m[5]) / wv;
+        let floor = f != 0;
+        let ok = (wv * side > 0.0) & fx.is_finite() & fy.is_finite();
+        *ox = if floor { (fx - origin[0]) as f32 } else { 0.0 };
+        *oy = if floor { (fy - origin[1]) as f32 } else { 0.0 };
+        bad |= floor & !ok;
+    }
+    bad
+}
+
+/// Arrays of a `height x width` image padded by `from` pixels, re-laid with padding `to`
+/// (zeros in the padding); unchanged when the paddings agree.
+fn repad(a: Vec<f32>, h: usize, w: usize, from: usize, to: usize) -> Vec<f32> {
+    if from == to {
+        return a;
+    }
+    let (wf, wt) = (w + 2 * from, w + 2 * to);
+    let mut out = vec![0f32; (h + 2 * to) * wt];
+    out.par_chunks_mut(wt)
+        .skip(to)
         .take(h)
-        .for_each(|(rp, (rx, ry))| {
-            let r = rp - pad;
-            for c in 0..w {
-                if mask.floor(r, c) {
-                    if let Some([x, y]) = fm.map(c as f64, r as f64) {
-                        rx[c + pad] = (x - origin[0]) as f32;
-                        ry[c + pad] = (y - origin[1]) as f32;
-                    }
-                }
-            }
+        .enumerate()
+        .for_each(|(r, d)| {
+            let s = (r + from) * wf + from;
+            d[to..to + w].copy_from_slice(&a[s..s + w]);
         });
-    (xs, ys)
+    out
 }
 
 /// The graph on the padded grid: passable pixels, the stencil and the costs.
@@ -649,6 +736,153 @@ fn sweeps(g: &Graph, goal: usize) -> Option<Vec<f32>> {
     None
 }
 
+/// Relative margin of the test that skips a square root: `s + sqrt(q) < best` needs
+/// `q <= (best - s)^2 * SLACK` (see [`pull_floor_avx2`]).
+const SLACK: f32 = 1.0 + 1.0 / 262_144.0;
+
+/// Columns below which [`pull_floor_par`] does not split a row.
+const PAR_COLUMNS: usize = 512;
+
+/// [`pull_floor`] with the row split in halves (multiples of 8 columns) run on rayon's threads:
+/// the pull reads other rows only, so the halves are independent.
+fn pull_floor_par(
+    best: &mut [f32],
+    d: &[f32],
+    xs: &[f32],
+    ys: &[f32],
+    base: usize,
+    offs: &[isize],
+) {
+    let n = best.len();
+    if n < PAR_COLUMNS || rayon::current_num_threads() < 2 {
+        return pull_floor(best, d, xs, ys, base, offs);
+    }
+    let mid = n / 16 * 8;
+    let (b0, b1) = best.split_at_mut(mid);
+    rayon::join(
+        || pull_floor_par(b0, d, xs, ys, base, offs),
+        || pull_floor_par(b1, d, xs, ys, base + mid, offs),
+    );
+}
+
+/// For every move offset `o` of `offs` and column `i`: `best[i] = min(best[i], d[v] + |p(v) -
+/// p(u)|)` with `u = base + i`, `v = u + o` and `p` the floor point (`xs`, `ys`), exactly: the
+/// same float operations in every path, so the result does not depend on the path taken. With
+/// AVX2 the square roots (the bottleneck) are skipped in blocks where no lane can improve (see
+/// [`pull_floor_avx2`]).
+fn pull_floor(best: &mut [f32], d: &[f32], xs: &[f32], ys: &[f32], base: usize, offs: &[isize]) {
+    let n = best.len();
+    let len = d.len().min(xs.len()).min(ys.len());
+    assert!(base + n <= len);
+    for &o in offs {
+        let src = base.wrapping_add_signed(o);
+        assert!(
+            src <= len && src + n <= len,
+            "move offset {o} leaves the grid"
+        );
+    }
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: AVX2 is present (checked above); every row read is inside the arrays
+        // (asserted above).
+        unsafe { pull_floor_avx2(best, d, xs, ys, base, offs, len) };
+        return;
+    }
+    for &o in offs {
+        let v0 = base.wrapping_add_signed(o);
+        let (s, vx, vy) = (&d[v0..v0 + n], &xs[v0..v0 + n], &ys[v0..v0 + n]);
+        let (ux, uy) = (&xs[base..base + n], &ys[base..base + n]);
+        for i in 0..n {
+            let (ex, ey) = (vx[i] - ux[i], vy[i] - uy[i]);
+            let cand = s[i] + (ex * ex + ey * ey).sqrt();
+            best[i] = if cand < best[i] { cand } else { best[i] };
+        }
+    }
+}
+
+/// [`pull_floor`] at one column `i` (pixel `u`), every move computed.
+#[inline]
+fn pull_floor_lane(
+    best: &mut [f32],
+    d: &[f32],
+    xs: &[f32],
+    ys: &[f32],
+    u: usize,
+    i: usize,
+    offs: &[isize],
+) {
+    let mut b = best[i];
+    for &o in offs {
+        let v = u.wrapping_add_signed(o);
+        let (ex, ey) = (xs[v] - xs[u], ys[v] - ys[u]);
+        let cand = d[v] + (ex * ex + ey * ey).sqrt();
+        b = if cand < b { cand } else { b };
+    }
+    best[i] = b;
+}
+
+/// [`pull_floor`] in blocks of 8 columns kept in registers over the moves, the square root
+/// taken only where some lane may improve: `s + sqrt(q) < best` needs `t = best - s > 0` and
+/// `q <= t^2`; the test keeps a relative margin of 2^-18 ([`SLACK`]) over the rounding of
+/// `sqrt`, `t` and `t^2` (a few 2^-24), so it never rejects an improvement, and a block that
+/// passes is computed as in [`pull_floor_lane`]. A settled row rejects nearly every block.
+///
+/// # Safety
+/// AVX2 must be available; `base + best.len()` and every `base + o + best.len()` must lie in
+/// `0..=len`, with `len` at most the length of `d`, `xs` and `ys`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn pull_floor_avx2(
+    best: &mut [f32],
+    d: &[f32],
+    xs: &[f32],
+    ys: &[f32],
+    base: usize,
+    offs: &[isize],
+    len: usize,
+) {
+    use std::arch::x86_64::*;
+    let n = best.len();
+    debug_assert!(base + n <= len && len <= d.len().min(xs.len()).min(ys.len()));
+    let slack = _mm256_set1_ps(SLACK);
+    let zero = _mm256_setzero_ps();
+    let (dp, xp, yp) = (d.as_ptr(), xs.as_ptr(), ys.as_ptr());
+    let mut i = 0;
+    while i + 8 <= n {
+        // SAFETY: i + 8 <= n, so every load below reads inside the rows the caller vouched for.
+        unsafe {
+            let u = base + i;
+            let mut b = _mm256_loadu_ps(best.as_ptr().add(i));
+            let ux = _mm256_loadu_ps(xp.add(u));
+            let uy = _mm256_loadu_ps(yp.add(u));
+            for &o in offs {
+                let v = u.wrapping_add_signed(o);
+                let ex = _mm256_sub_ps(_mm256_loadu_ps(xp.add(v)), ux);
+                let ey = _mm256_sub_ps(_mm256_loadu_ps(yp.add(v)), uy);
+                let q = _mm256_add_ps(_mm256_mul_ps(ex, ex), _mm256_mul_ps(ey, ey));
+                let sv = _mm256_loadu_ps(dp.add(v));
+                let t = _mm256_sub_ps(b, sv);
+                let tt = _mm256_mul_ps(_mm256_mul_ps(t, t), slack);
+                let may = _mm256_and_ps(
+                    _mm256_cmp_ps::<_CMP_GT_OQ>(t, zero),
+                    _mm256_cmp_ps::<_CMP_LE_OQ>(q, tt),
+                );
+                if _mm256_movemask_ps(may) != 0 {
+                    let cand = _mm256_add_ps(sv, _mm256_sqrt_ps(q));
+                    let lt = _mm256_cmp_ps::<_CMP_LT_OQ>(cand, b);
+                    b = _mm256_blendv_ps(b, cand, lt);
+                }
+            }
+            _mm256_storeu_ps(best.as_mut_ptr().add(i), b);
+        }
+        i += 8;
+    }
+    while i < n {
+        pull_floor_lane(best, d, xs, ys, base + i, i, offs);
+        i += 1;
+    }
+}
+
 /// One row of a sweep: pulls from the rows the sweep has done (vectorised for interior pixels,
 /// checked move by move for the others), then along the row both ways. Whether any pixel of
 /// the row got shorter.
@@ -666,40 +900,34 @@ fn relax_row(
     let base = (r + pad) * wp + pad;
     let pass = &g.passable[base..base + w];
     let int = &g.interior[base..base + w];
-    best.fill(f32::INFINITY);
-    for mv in inner {
-        let src = base.wrapping_add_signed(mv.off);
-        let s = &d[src..src + w];
-        match &g.coords {
-            None => {
+    // Interior pixels: the best pull so far starts at the pixel's own distance (a pull that is
+    // not shorter changes nothing), so that most moves of a settled row are rejected before
+    // their square root is taken (see [`pull_floor`]).
+    best.copy_from_slice(&d[base..base + w]);
+    match &g.coords {
+        None => {
+            for mv in inner {
+                let src = base.wrapping_add_signed(mv.off);
                 let c = mv.cost;
-                for (b, &x) in best.iter_mut().zip(s) {
-                    *b = b.min(x + c);
+                for (b, &x) in best.iter_mut().zip(&d[src..src + w]) {
+                    let cand = x + c;
+                    *b = if cand < *b { cand } else { *b };
                 }
             }
-            Some((xs, ys)) => {
-                let (ux, uy) = (&xs[base..base + w], &ys[base..base + w]);
-                let (vx, vy) = (&xs[src..src + w], &ys[src..src + w]);
-                for ((((b, &x), (&ax, &ay)), &bx), &by) in best
-                    .iter_mut()
-                    .zip(s)
-                    .zip(ux.iter().zip(uy))
-                    .zip(vx)
-                    .zip(vy)
-                {
-                    let (ex, ey) = (bx - ax, by - ay);
-                    *b = b.min(x + (ex * ex + ey * ey).sqrt());
-                }
-            }
+        }
+        Some((xs, ys)) => {
+            let offs: Vec<isize> = inner.iter().map(|mv| mv.off).collect();
+            pull_floor_par(&mut best[..w], d, xs, ys, base, &offs);
         }
     }
     let mut improved = false;
     {
         let row = &mut d[base..base + w];
         for ((x, &b), &i) in row.iter_mut().zip(best.iter()).zip(int) {
-            let b = if i != 0 { b } else { f32::INFINITY };
-            improved |= b < *x;
-            *x = x.min(b);
+            if i != 0 && b < *x {
+                *x = b;
+                improved = true;
+            }
         }
     }
     // Pixels near non-passable ones: every move, checked.
@@ -711,7 +939,25 @@ fn relax_row(
         let mut du = d[u];
         for mv in all {
             let v = u.wrapping_add_signed(mv.off);
-            let cand = d[v] + g.cost(u, v, mv);
+            // A move costs >= 0: from no shorter pixel can it be shorter.
+            let dv = d[v];
+            if dv >= du {
+                continue;
+            }
+            let cand = match &g.coords {
+                None => dv + mv.cost,
+                Some((xs, ys)) => {
+                    // As in `Graph::cost`, with the square root skipped where the test of
+                    // `pull_floor_avx2` shows the move cannot be shorter.
+                    let (ex, ey) = (xs[v] - xs[u], ys[v] - ys[u]);
+                    let q = ex * ex + ey * ey;
+                    let t = du - dv;
+                    if q > t * t * SLACK {
+                        continue;
+                    }
+                    dv + q.sqrt()
+                }
+            };
             if cand < du && g.allowed(u, v, false, mv) {
                 du = cand;
             }
@@ -730,23 +976,90 @@ fn relax_row(
         }
     }
     let row = &mut d[base..base + w];
-    for c in 1..w {
-        if pass[c] != 0 && pass[c - 1] != 0 {
-            let cand = row[c - 1] + hcost[c];
-            if cand < row[c] {
-                row[c] = cand;
-                improved = true;
+    improved |= along_row_forward(row, &hcost[..w], pass);
+    improved |= along_row_backward(row, &hcost[..w], pass);
+    improved
+}
+
+/// Block of the scans of [`along_row_forward`] and [`along_row_backward`].
+const SCAN: usize = 16;
+
+/// `row[c] = min(row[c], row[c - 1] + hcost[c])` for c = 1, 2, ... in order, where both pixels
+/// are passable: whether any pixel got shorter. The same updates as the plain loop: a
+/// vectorised scan finds the next pixel the old values improve (until a pixel changes, the
+/// loop compares old values), then the change is followed pixel by pixel while it goes on.
+fn along_row_forward(row: &mut [f32], hcost: &[f32], pass: &[u8]) -> bool {
+    let w = row.len();
+    let may = |row: &[f32], c: usize| pass[c] & pass[c - 1] != 0 && row[c - 1] + hcost[c] < row[c];
+    let mut improved = false;
+    let mut c = 1;
+    while c < w {
+        // The next c the old values improve.
+        while c + SCAN <= w {
+            let prev: &[f32; SCAN] = row[c - 1..c - 1 + SCAN].try_into().unwrap();
+            let cur: &[f32; SCAN] = row[c..c + SCAN].try_into().unwrap();
+            let h: &[f32; SCAN] = hcost[c..c + SCAN].try_into().unwrap();
+            let p0: &[u8; SCAN] = pass[c - 1..c - 1 + SCAN].try_into().unwrap();
+            let p1: &[u8; SCAN] = pass[c..c + SCAN].try_into().unwrap();
+            let mut any = false;
+            for k in 0..SCAN {
+                any |= (p0[k] & p1[k] != 0) & (prev[k] + h[k] < cur[k]);
             }
+            if any {
+                break;
+            }
+            c += SCAN;
         }
+        while c < w && !may(row, c) {
+            c += 1;
+        }
+        // Follow the change while it improves the next pixel; the pixel where it stops keeps
+        // its old value, so the scan resumes after it.
+        while c < w && may(row, c) {
+            row[c] = row[c - 1] + hcost[c];
+            improved = true;
+            c += 1;
+        }
+        c += 1;
     }
-    for c in (0..w - 1).rev() {
-        if pass[c] != 0 && pass[c + 1] != 0 {
-            let cand = row[c + 1] + hcost[c + 1];
-            if cand < row[c] {
-                row[c] = cand;
-                improved = true;
+    improved
+}
+
+/// `row[c] = min(row[c], row[c + 1] + hcost[c + 1])` for c = w - 2, w - 3, ... in order, where
+/// both pixels are passable: the mirror of [`along_row_forward`].
+fn along_row_backward(row: &mut [f32], hcost: &[f32], pass: &[u8]) -> bool {
+    let w = row.len();
+    let may =
+        |row: &[f32], c: usize| pass[c] & pass[c + 1] != 0 && row[c + 1] + hcost[c + 1] < row[c];
+    let mut improved = false;
+    // Pixels not yet looked at: 0..end.
+    let mut end = w - 1;
+    while end > 0 {
+        while end >= SCAN {
+            let lo = end - SCAN;
+            let cur: &[f32; SCAN] = row[lo..lo + SCAN].try_into().unwrap();
+            let next: &[f32; SCAN] = row[lo + 1..lo + 1 + SCAN].try_into().unwrap();
+            let h: &[f32; SCAN] = hcost[lo + 1..lo + 1 + SCAN].try_into().unwrap();
+            let p0: &[u8; SCAN] = pass[lo..lo + SCAN].try_into().unwrap();
+            let p1: &[u8; SCAN] = pass[lo + 1..lo + 1 + SCAN].try_into().unwrap();
+            let mut any = false;
+            for k in 0..SCAN {
+                any |= (p0[k] & p1[k] != 0) & (next[k] + h[k] < cur[k]);
             }
+            if any {
+                break;
+            }
+            end = lo;
         }
+        while end > 0 && !may(row, end - 1) {
+            end -= 1;
+        }
+        while end > 0 && may(row, end - 1) {
+            row[end - 1] = row[end] + hcost[end];
+            improved = true;
+            end -= 1;
+        }
+        end = end.saturating_sub(1);
     }
     improved
 }
@@ -1398,9 +1711,10 @@ mod tests {
         }
         let moves = build_moves(&dirs, short, wp);
         let interior = interior_flags(&passable, hp, wp, pad);
-        let coords = map
-            .as_ref()
-            .map(|fm| floor_points(&mask, fm, goal, pad, wp, hp));
+        let coords = map.as_ref().map(|fm| {
+            let (xs, ys) = floor_points_checked(&mask, fm, goal, 3).unwrap();
+            (repad(xs, h, w, 3, pad), repad(ys, h, w, 3, pad))
+        });
         let g = Graph {
             h,
             w,
@@ -1472,6 +1786,146 @@ mod tests {
         }
         // Down and up 60 times: at least 60 * (h - 1) pixels long.
         assert!(got[w - 1] > 60.0 * (h - 1) as f32);
+    }
+
+    /// The plain pull of [`pull_floor`]: every move and column, in order.
+    fn plain_pull(
+        best: &mut [f32],
+        d: &[f32],
+        xs: &[f32],
+        ys: &[f32],
+        base: usize,
+        offs: &[isize],
+    ) {
+        for &o in offs {
+            for (i, b) in best.iter_mut().enumerate() {
+                let (u, v) = (base + i, (base + i).wrapping_add_signed(o));
+                let (ex, ey) = (xs[v] - xs[u], ys[v] - ys[u]);
+                *b = b.min(d[v] + (ex * ex + ey * ey).sqrt());
+            }
+        }
+    }
+
+    #[test]
+    fn pull_floor_equals_the_plain_pull_bit_for_bit() {
+        // Rows of a 3-row grid; the middle one pulls from the others. Some distances are
+        // infinite, and some start one ulp above a candidate or equal to it (the square-root
+        // skip must keep those).
+        let mut s = 5u64;
+        let rnd = |s: &mut u64| (lcg(s) % 1_000_000) as f32 / 1_000_000.0;
+        for trial in 0..200 {
+            let w = 1 + (lcg(&mut s) % 70) as usize;
+            let wp = w + 4;
+            let scale = [1e-3f32, 1.0, 300.0][trial % 3];
+            let n = 3 * wp;
+            let xs: Vec<f32> = (0..n).map(|_| rnd(&mut s) * scale).collect();
+            let ys: Vec<f32> = (0..n).map(|_| rnd(&mut s) * scale).collect();
+            let d: Vec<f32> = (0..n)
+                .map(|_| {
+                    if lcg(&mut s).is_multiple_of(5) {
+                        f32::INFINITY
+                    } else {
+                        rnd(&mut s) * scale * 10.0
+                    }
+                })
+                .collect();
+            let base = wp + 2;
+            let offs: Vec<isize> = [
+                -(wp as isize) - 1,
+                -(wp as isize) + 2,
+                wp as isize,
+                wp as isize - 2,
+            ]
+            .into_iter()
+            .take(1 + trial % 4)
+            .collect();
+            let mut best: Vec<f32> = (0..w)
+                .map(|i| {
+                    let (u, v) = (base + i, (base + i).wrapping_add_signed(offs[0]));
+                    let (ex, ey) = (xs[v] - xs[u], ys[v] - ys[u]);
+                    let c = d[v] + (ex * ex + ey * ey).sqrt();
+                    match lcg(&mut s) % 4 {
+                        0 => f32::INFINITY,
+                        1 => c,
+                        2 if c.is_finite() => f32::from_bits(c.to_bits() + 1),
+                        _ => d[base + i],
+                    }
+                })
+                .collect();
+            let mut want = best.clone();
+            plain_pull(&mut want, &d, &xs, &ys, base, &offs);
+            pull_floor(&mut best, &d, &xs, &ys, base, &offs);
+            for (i, (a, b)) in best.iter().zip(&want).enumerate() {
+                assert_eq!(
+                    a.to_bits(),
+                    b.to_bits(),
+                    "trial {trial} column {i}: {a} vs {b}"
+                );
+            }
+            let mut par = want.clone();
+            par.fill(f32::INFINITY);
+            let mut want_inf = par.clone();
+            plain_pull(&mut want_inf, &d, &xs, &ys, base, &offs);
+            pull_floor_par(&mut par, &d, &xs, &ys, base, &offs);
+            assert_eq!(par, want_inf, "trial {trial}");
+        }
+    }
+
+    #[test]
+    fn along_row_scans_equal_the_plain_loops() {
+        let mut s = 9u64;
+        for trial in 0..300 {
+            let w = 1 + (lcg(&mut s) % 90) as usize;
+            let pass: Vec<u8> = (0..w)
+                .map(|_| u8::from(!lcg(&mut s).is_multiple_of(6)))
+                .collect();
+            let hcost: Vec<f32> = (0..w)
+                .map(|_| 0.5 + (lcg(&mut s) % 100) as f32 / 50.0)
+                .collect();
+            let row: Vec<f32> = (0..w)
+                .map(|c| {
+                    if pass[c] == 0 || lcg(&mut s).is_multiple_of(3) {
+                        f32::INFINITY
+                    } else {
+                        (lcg(&mut s) % 400) as f32 / 4.0
+                    }
+                })
+                .collect();
+            let mut want = row.clone();
+            let mut want_fwd = false;
+            for c in 1..w {
+                if pass[c] != 0 && pass[c - 1] != 0 && want[c - 1] + hcost[c] < want[c] {
+                    want[c] = want[c - 1] + hcost[c];
+                    want_fwd = true;
+                }
+            }
+            let mut got = row.clone();
+            assert_eq!(
+                along_row_forward(&mut got, &hcost, &pass),
+                want_fwd,
+                "trial {trial}"
+            );
+            assert_eq!(got, want, "trial {trial} forward");
+            // Backward from the forward result, and from the original row.
+            for start in [want.clone(), row.clone()] {
+                let mut want_b = start.clone();
+                let mut want_bwd = false;
+                for c in (0..w.saturating_sub(1)).rev() {
+                    if pass[c] != 0 && pass[c + 1] != 0 && want_b[c + 1] + hcost[c + 1] < want_b[c]
+                    {
+                        want_b[c] = want_b[c + 1] + hcost[c + 1];
+                        want_bwd = true;
+                    }
+                }
+                let mut got_b = start.clone();
+                assert_eq!(
+                    along_row_backward(&mut got_b, &hcost, &pass),
+                    want_bwd,
+                    "trial {trial}"
+                );
+                assert_eq!(got_b, want_b, "trial {trial} backward");
+            }
+        }
     }
 
     fn lcg(seed: &mut u64) -> u64 {
