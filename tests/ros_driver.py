@@ -236,6 +236,16 @@ def safety(work: Path, probe: Probe, kids: list[Child]) -> dict[str, Any]:
         time.sleep(4.0)
         res["after_stale"] = [[v, w] for t, v, w in probe.cmds_since(t1 + 2.0)]
         res["stale_status"] = [s for s in probe.status_since(t1 + 2.0)][-1:]
+        # a frame delivered late (taken 3 s ago, arriving now: a backlog) is stale too
+        late = frames[0]
+        t_late = time.monotonic()
+        for _ in range(3):
+            stamp = probe.node.get_clock().now().nanoseconds - 3_000_000_000
+            late.header.stamp.sec, late.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
+            probe.image_pub.publish(late)
+            time.sleep(0.25)
+        time.sleep(1.0)
+        res["after_late"] = [[v, w] for t, v, w in probe.cmds_since(t_late)]
         # 2. bad frames: an unknown encoding, then a frame of another size
         bad = Image()
         bad.width, bad.height, bad.encoding, bad.step = 4, 2, "yuv422", 8

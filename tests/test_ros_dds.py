@@ -93,6 +93,8 @@ def test_stale_image_bad_input_and_sigint_stop_the_robot(tmp_path) -> None:
     # a stale image stops the robot: every command 2 s after the last frame (1.5 s timeout) is 0
     assert _all_zero(r["after_stale"]), r["after_stale"]
     assert "image_timeout" in (r["stale_status"][0]["error"] or "")
+    # ... and a frame that arrives late (its stamp 3 s old) does not restart it
+    assert _all_zero(r["after_late"]), r["after_late"]
     # bad input: the robot stays stopped, the status says what is wrong, the node keeps running
     assert _all_zero(r["bad_encoding_cmds"]) and _all_zero(r["bad_size_cmds"])
     assert "unknown encoding 'yuv422'" in r["bad_encoding_status"][0]["error"]

@@ -191,9 +191,9 @@ def add_parsers(sub: Any) -> None:
                    f"of the geometric planner, offset of a box bottom (default: "
                    f"{cs.robot_radius:g})")
     t.add_argument("--safety-margin", type=nonnegative_float, default=cs.safety_margin,
-                   help=f"m the geometric planner keeps beyond --robot-radius (its retry where "
-                   f"nothing makes progress: none); raise it by the localisation error, e.g. "
-                   f"with a YOLO box (default: {cs.safety_margin:g})")
+                   help=f"m the geometric planner keeps beyond --robot-radius (where nothing "
+                   f"makes progress at that, it retries at --robot-radius); raise it by the "
+                   f"localisation error, e.g. with a YOLO box (default: {cs.safety_margin:g})")
     t.add_argument("--creep-distance", type=positive_float, default=cs.creep_distance,
                    help=f"m, the most the heading bootstrap drives straight ahead, only where "
                    f"the floor is free that far (+ robot radius) in every direction, shortened "

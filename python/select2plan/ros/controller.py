@@ -412,10 +412,12 @@ class TPVController:
 
     # ---- inputs ---------------------------------------------------------------------------
 
-    def frame_received(self, now: float) -> None:
-        """A frame arrived (even one that turns out bad): the image is fresh."""
+    def frame_received(self, stamp: float) -> None:
+        """A frame taken at ``stamp`` arrived (even one that turns out bad): the image is as
+        fresh as that (never less fresh than an earlier frame)."""
         with self._lock:
-            self._last_image = now
+            if self._last_image is None or stamp > self._last_image:
+                self._last_image = stamp
 
     def observe(self, obs: Observation) -> None:
         """The perception of the latest frame (or its error)."""

@@ -218,9 +218,11 @@ def run_tpv_node(options: NodeOptions, settings: ControlSettings,
             ctl = st["ctl"]
             if ctl is None:
                 return
-            ctl.frame_received(t)
             stamp = _ros_time(msg.header.stamp) or t
             stamp = min(stamp, t)
+            # fresh by when the frame was taken, not when it arrived: a frame delivered late
+            # (a backlog under load) must not restart a robot stopped for a stale image
+            ctl.frame_received(stamp)
             try:
                 if options.compressed:
                     img: Any = compressed_to_bgr(msg.data)
