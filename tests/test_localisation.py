@@ -604,3 +604,14 @@ def test_track_heading_is_corrected_by_the_motion_when_the_base_turns_less_than_
         # the last two frames of each straight segment (after the first second of driving)
         settled = [errs[5], errs[11], errs[22], errs[23]]
         assert max(settled) < 15.0, (seed, [round(e, 1) for e in errs])
+
+
+def test_track_chord_keeps_a_bounded_window_on_a_long_straight_drive():
+    """Driving straight for a long time: the chord's fixes stay bounded (the node runs for
+    hours), and the heading stays right."""
+    from select2plan.perception import RobotTrack
+
+    tr = RobotTrack(meas_std=0.02)
+    errs = _drive(tr, 1.0, 0, [(0.2, 0.0, 200.0)])
+    assert len(tr._fixes) <= RobotTrack.CHORD_FIXES
+    assert max(errs[10:]) < 5.0

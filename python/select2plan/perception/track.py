@@ -53,6 +53,8 @@ class RobotTrack:
     along the chord (older fixes are dropped).
     """
 
+    CHORD_FIXES = 16  # the most fixes a chord spans (8 s at 2 Hz)
+
     def __init__(self, *, max_missed: int = 10, accel_std: float = 0.5, meas_std: float = 0.02,
                  min_speed: float = 0.03, chord_min: float = 0.12, chord_gain: float = 0.5,
                  chord_turn: float = 0.6) -> None:
@@ -125,6 +127,7 @@ class RobotTrack:
             self._fixes = [(x, y, self._turned)]
             return
         self._fixes.append((x, y, self._turned))
+        del self._fixes[:-self.CHORD_FIXES]  # bounded on a long straight drive
         while abs(self._turned - self._fixes[0][2]) > self.chord_turn:
             self._fixes.pop(0)
         x0, y0, t0 = self._fixes[0]
