@@ -731,3 +731,40 @@ def test_cli_robot_source_yolo_flags_and_early_errors(world, tmp_path, monkeypat
     monkeypatch.delitem(sys.modules, "ultralytics")
     with pytest.raises(InputError, match="yolo_weights: .*robot.pt"):  # not a torch file
         tpv_node.make_yolo_locator(tpv_node.NodeOptions(yolo_weights=str(weights)))
+
+
+class ViaPlanner:
+    """Wraps a planner; puts a via point halfway to the first label (a bent first edge)."""
+
+    name = "via"
+
+    def __init__(self, inner) -> None:
+        self.inner = inner
+
+    def plan(self, inp, keypoints=None) -> Plan:
+        plan = self.inner.plan(inp, keypoints)
+        first = np.asarray(plan.keypoints.point(plan.labels[0]), dtype=np.float64)
+        mid = (first + np.asarray(inp.robot_xy, dtype=np.float64)) / 2
+        plan.via_px = [mid[None]] + [np.zeros((0, 2))] * (len(plan.labels) - 1)
+        return plan
+
+
+def test_the_node_tracks_a_plans_via_points_and_replans_by_labels(world) -> None:
+    """A plan's via points (the fallback's bent first edge) are driven before their label,
+    and ``replan_after`` still counts labels: the first label is the second waypoint."""
+    scene, frame, cal = world
+    clock = Clock()
+    seen: list = []
+    ctl = TPVController(cal, ViaPlanner(GeometricPlanner(keypoints=KeypointParams.default(
+        640, 480))), ControlSettings(replan_after=1), clock=clock, log=lambda _m: None,
+        keypoints=KeypointParams.default(cal.width, cal.height),
+        on_plan=lambda plan, wp_floor, wp_img, obs: seen.append((plan, wp_img)))
+    ctl.frame_received(clock.t)
+    ctl.observe(_obs(scene, frame, clock.t))
+    ctl.command()
+    _wait(lambda: not ctl.planning)
+    assert ctl.command().state == "tracking"
+    plan, wp_img = seen[0]
+    np.testing.assert_allclose(wp_img[0], plan.via_px[0][0])
+    np.testing.assert_allclose(wp_img[1], plan.keypoints.point(plan.labels[0]))
+    assert ctl._need == 2

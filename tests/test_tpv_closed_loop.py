@@ -529,3 +529,77 @@ def test_fallback_without_a_camera_model_sees_the_mask_alone():
     a = p.plan(bare, keypoints=f.keypoints)
     b = off.plan(inp, keypoints=f.keypoints)
     assert a.labels == b.labels and a.error == b.error
+
+
+def test_fallback_bends_its_first_edge_out_of_a_gap_the_keypoints_miss():
+    """Seed 44, pair 0: the robot stands in the gap between a chair and the wall; the camera
+    shows the way out (down the gap, then under the chair), but every straight edge from the
+    robot passes within the robot's radius of the chair's legs, so the fallback stopped with
+    no labels. Its first edge may now bend along the shown floor: the plan carries the corners
+    (``via_px``), each segment keeps the bent edge's clearance beyond the robot's own disc,
+    and the closed loop drives through them to the goal without a collision."""
+    from select2plan.envs.tpv.closed_loop import frame_input
+    from select2plan.planners.tpv import BENT_MARGIN_M, _clearance_probe, _disc, _to_floor
+
+    f, sc = _seeded_pair(44, 0)
+    goal = (f.goal.floor_x, f.goal.floor_y)
+    old_pl = GeometricPlanner(keypoints=f.keypoint_params, bent_start=False)
+    assert not old_pl.plan(frame_input(f), keypoints=f.keypoints).labels
+    old = run_closed_loop(sc, f.robot.floor, goal, old_pl, params=f.keypoint_params,
+                          keep_frames=False)
+    assert not old.reached and old.stop_reason == "the planner returned no labels"
+
+    pl = GeometricPlanner(keypoints=f.keypoint_params)
+    inp = frame_input(f)
+    plan = pl.plan(inp, keypoints=f.keypoints)
+    assert plan.ok and len(plan.via_px) == len(plan.labels) and len(plan.via_px[0])
+    assert all(not len(v) for v in plan.via_px[1:])
+    pts, is_label = plan.waypoints_px()
+    assert is_label.sum() == len(plan.labels) and not is_label[0]
+    np.testing.assert_allclose(plan.pixel_path[1:], pts, atol=1e-3)
+    # every segment of the bent edge keeps the robot's body + margin beyond its own disc
+    H = inp.floor_homography
+    seen = pl.obstacle_view(inp)
+    robot = np.asarray(inp.robot_xy, np.float64)
+    clear_at = _clearance_probe(seen | _disc(seen.shape, robot, pl.clearance_m, H), H)
+    poly = np.vstack([robot[None], plan.via_px[0], pts[len(plan.via_px[0])][None]])
+    body = pl.clearance_m * min(pl.fallback_ratios)
+    for a, b in zip(poly[:-1], poly[1:], strict=True):
+        line = a + np.linspace(0, 1, int(np.hypot(*(b - a))) + 2)[:, None] * (b - a)
+        away = np.hypot(*(_to_floor(H, line) - _to_floor(H, robot[None])[0]).T) >= \
+            pl.clearance_m * min(pl.fallback_ratios)
+        assert (clear_at(line)[away] >= body + BENT_MARGIN_M - 1e-9).all()
+    new = run_closed_loop(sc, f.robot.floor, goal, pl, params=f.keypoint_params,
+                          keep_frames=False)
+    assert new.reached and not new.collided, new.stop_reason
+    assert len(new.plans[0].waypoints_floor) > len(new.plans[0].labels)  # corners driven
+
+
+def test_plan_waypoints_put_via_points_before_their_label():
+    """``Plan.waypoints_px``: each label's via points, then the label; re-planning counts
+    labels, not via points; a via list that does not match the labels is refused."""
+    from select2plan.keypoints import KeypointParams
+    from select2plan.planners.base import Plan, points_before_replan
+
+    kp = KeypointParams.default(320, 240).compute(np.ones((240, 320), bool), (160.0, 120.0))
+    a, b = (int(v) for v in kp.labels[:2])
+    via = [np.array([[150.0, 110.0], [140.0, 100.0]]), np.zeros((0, 2))]
+    plan = Plan(labels=[a, b], pixel_path=kp.path([a, b]), dangerous=[], explanation="",
+                planner="t", keypoints=kp, via_px=via)
+    pts, is_label = plan.waypoints_px()
+    np.testing.assert_allclose(pts, [[150, 110], [140, 100], kp.point(a), kp.point(b)])
+    assert is_label.tolist() == [False, False, True, True]
+    assert points_before_replan(is_label, 1, 4) == 3
+    assert points_before_replan(is_label, 2, 5) == 4
+    assert points_before_replan(is_label, 3, 5) == 5  # fewer labels: all, goal included
+    straight = Plan(labels=[a, b], pixel_path=kp.path([a, b]), dangerous=[], explanation="",
+                    planner="t", keypoints=kp)
+    np.testing.assert_allclose(straight.waypoints_px()[0], kp.path([a, b], include_robot=False))
+    assert "via_px" in straight.to_json()
+    with pytest.raises(ValueError, match="via_px has 1 entries for 2 labels"):
+        Plan(labels=[a, b], pixel_path=kp.path([a, b]), dangerous=[], explanation="",
+             planner="t", keypoints=kp, via_px=via[:1]).waypoints_px()
+    with pytest.raises(ValueError, match=r"via_px\[0\] is not finite"):
+        Plan(labels=[a, b], pixel_path=kp.path([a, b]), dangerous=[], explanation="",
+             planner="t", keypoints=kp, via_px=[np.array([[np.nan, 1.0]]), via[1]]
+             ).waypoints_px()

@@ -67,11 +67,35 @@ class Plan:
     error: str | None = None
     request: dict[str, Any] | None = None  # size, image budget, fit steps, token estimate
     timings: dict[str, float] = field(default_factory=dict)  # seconds per planning stage
+    #: per label, the pixel points (float [m, 2]) driven through before reaching it: the
+    #: geometric fallback's bent first edge along the shown floor; empty: straight edges
+    via_px: list[npt.NDArray[np.float64]] = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
         """True when the planner gave labels and no error."""
         return self.error is None and bool(self.labels)
+
+    def waypoints_px(self) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.bool_]]:
+        """The pixel points to drive through, robot excluded (float64 [n, 2]): each label's
+        via points (:attr:`via_px`), then the label's keypoint; and which of them are labels.
+        What the closed loop and the ROS node track."""
+        if self.via_px and len(self.via_px) != len(self.labels):
+            raise ValueError(f"plan: via_px has {len(self.via_px)} entries for "
+                             f"{len(self.labels)} labels")
+        pts: list[npt.NDArray[np.float64]] = []
+        is_label: list[bool] = []
+        for i, lab in enumerate(self.labels):
+            if self.via_px:
+                via = np.asarray(self.via_px[i], dtype=np.float64).reshape(-1, 2)
+                if not np.isfinite(via).all():
+                    raise ValueError(f"plan: via_px[{i}] is not finite")
+                pts.extend(via)
+                is_label.extend([False] * len(via))
+            pts.append(np.asarray(self.keypoints.point(int(lab)), dtype=np.float64))
+            is_label.append(True)
+        return (np.asarray(pts, dtype=np.float64).reshape(-1, 2),
+                np.asarray(is_label, dtype=bool))
 
     def to_json(self) -> dict[str, Any]:
         """The plan as JSON (labels, path, dangers, explanation, cost, retrieval, error)."""
@@ -80,7 +104,18 @@ class Plan:
                 "dangerous": self.dangerous, "explanation": self.explanation,
                 "usage": self.usage.to_json(), "latency_s": round(self.latency_s, 4),
                 "retrieved": self.retrieved, "error": self.error, "request": self.request,
+                "via_px": [np.round(np.asarray(v, np.float64), 2).tolist() for v in self.via_px],
                 "timings": {k: round(v, 5) for k, v in self.timings.items()}}
+
+
+def points_before_replan(is_label: npt.NDArray[np.bool_], replan_after: int, total: int) -> int:
+    """How many points of a drive path (:meth:`Plan.waypoints_px`, then maybe the goal) to
+    reach before re-planning: up to and including the ``replan_after``-th label (its via points
+    count), or all ``total`` when the plan has fewer labels."""
+    at = np.flatnonzero(is_label)
+    if len(at) >= replan_after:
+        return int(at[replan_after - 1]) + 1
+    return total
 
 
 @dataclass

@@ -131,8 +131,12 @@ class GeometricPlanner:
     (0.8 of 0.25 m is the synthetic robot's radius). Where none does at any of them, the search
     is tried again with edges up to ``far_neighbour`` ring spacings (straight shots past a
     passage the ring-by-ring edges cannot follow where the keypoints are sparse: the far side
-    of a perspective image; same clearance tests; None: no second radius). The chain search is
-    the one the synthetic ground truth uses (:func:`select2plan.keypoints.best_chain`).
+    of a perspective image; same clearance tests; None: no second radius). Where still none
+    does, with ``bent_start`` the robot's first edge may bend: to a keypoint its straight edge
+    cannot reach, along the shortest way over the shown floor that keeps the clearance of its
+    straight edges, pulled straight between corners (the plan's ``via_px``; a way out of a gap
+    between furniture that the keypoints do not sample). The chain search is the one the
+    synthetic ground truth uses (:func:`select2plan.keypoints.best_chain`).
 
     The mask counts floor hidden behind furniture (occlusion shadows) as obstacle. With the
     frame's camera model (``TPVInput.camera_model``) and ``furniture_band`` (default
@@ -149,7 +153,8 @@ class GeometricPlanner:
                  clearance_m: float = 0.25, fallback_ratios: tuple[float, ...] = (0.8,),
                  neighbour: float = 2.5, horizon: int = 4,
                  far_neighbour: float | None = 4.0,
-                 furniture_band: tuple[float, float] | None = FURNITURE_BAND) -> None:
+                 furniture_band: tuple[float, float] | None = FURNITURE_BAND,
+                 bent_start: bool = True) -> None:
         if not (danger_px >= 0 and clearance_m >= 0 and all(0 < r <= 1 for r in fallback_ratios)
                 and neighbour > 0 and horizon >= 1):
             raise ValueError("danger_px >= 0, clearance_m >= 0, fallback_ratios in (0, 1], "
@@ -169,6 +174,7 @@ class GeometricPlanner:
         self.far_neighbour = far_neighbour
         self.horizon = horizon
         self.furniture_band = furniture_band
+        self.bent_start = bool(bent_start)
 
     def obstacle_view(self, inp: TPVInput) -> npt.NDArray[np.bool_]:
         """The floor the clearance tests see: with the frame's camera model (and a
@@ -208,33 +214,50 @@ class GeometricPlanner:
         # the mask over-states obstacles (occlusion makes furniture look bigger): where nothing
         # gets nearer at the full clearance, try the smaller ones
         # ... and where no ring-by-ring chain does at any of them, longer straight edges
-        tries = [(n, c) for n in (self.neighbour, self.far_neighbour) if n is not None
-                 for c in dict.fromkeys((full, *(full * r for r in self.fallback_ratios)))]
-        for neighbour, clear in tries:
-            choice, reached = self._search(seen, pts, layout, floor_pts, clear_at, kp_clear,
-                                           clear, goal, goal_floor, H, neighbour * spacing)
+        clears = tuple(dict.fromkeys((full, *(full * r for r in self.fallback_ratios))))
+        tries = [(n, c, False) for n in (self.neighbour, self.far_neighbour) if n is not None
+                 for c in clears]
+        # ... and where no straight chain does, the robot's first edge may bend along the
+        # shown floor (a way out of a gap the keypoints do not sample)
+        if self.bent_start:
+            tries += [(self.far_neighbour or self.neighbour, c, True) for c in clears]
+        via_px: list[npt.NDArray[np.float64]] = []
+        for neighbour, clear, bent in tries:
+            choice, reached, via = self._search(seen, pts, layout, floor_pts, clear_at,
+                                                kp_clear, clear, goal, goal_floor, H,
+                                                neighbour * spacing, bent=bent)
             used = clear
             if choice.end is not None:
-                labels = [int(kp.labels[v - 1]) for v in choice.nodes][: self.horizon]
+                nodes = choice.nodes[: self.horizon]
+                labels = [int(kp.labels[v - 1]) for v in nodes]
+                if nodes[0] in via:
+                    via_px = [via[nodes[0]]] + [np.zeros((0, 2))] * (len(nodes) - 1)
                 error = None
                 break
             if reached:
                 error = "no reachable keypoint is nearer the goal than the robot"
         expl = ("Geometric fallback (no VLM): the keypoint chain that keeps "
                 f"{used:g} {unit} from non-floor and minimises its length plus the "
-                "geodesic cost-to-go to the goal.")
-        return Plan(labels=labels, pixel_path=kp.path(labels), dangerous=dangerous,
+                "geodesic cost-to-go to the goal"
+                + (" (its first edge bent along the shown floor)." if via_px else "."))
+        pixel_path = kp.path(labels)
+        if via_px:
+            pixel_path = np.vstack([pixel_path[:1], via_px[0].astype(np.float32),
+                                    pixel_path[1:]])
+        return Plan(labels=labels, pixel_path=pixel_path, dangerous=dangerous,
                     explanation=expl, planner=self.name, keypoints=kp,
-                    latency_s=time.perf_counter() - t0, error=error)
+                    latency_s=time.perf_counter() - t0, error=error, via_px=via_px)
 
     def _search(self, seen: npt.NDArray[np.bool_], pts: npt.NDArray[np.float64],
                 layout: npt.NDArray[np.float64], floor_pts: npt.NDArray[np.float64],
                 clear_at: Callable[[npt.NDArray[np.float64]], npt.NDArray[np.float64]],
                 kp_clear: npt.NDArray[np.float64], clear: float, goal: tuple[float, float],
                 goal_floor: npt.NDArray[np.float64], H: npt.NDArray[np.float64] | None,
-                radius: float) -> tuple[ChainChoice, bool]:
+                radius: float, bent: bool = False
+                ) -> tuple[ChainChoice, bool, dict[int, npt.NDArray[np.float64]]]:
         """The keypoint graph at one clearance (edges up to ``radius`` in the layout's units)
-        and its best chain; whether any keypoint is reachable."""
+        and its best chain; whether any keypoint is reachable; with ``bent``, the via points of
+        the robot's bent edges (node -> pixel points between the robot and the node)."""
         n = len(pts)
         node_ok = np.concatenate([[True], kp_clear >= clear])
         robot_clear = float(clear_at(pts[:1])[0])
@@ -266,9 +289,22 @@ class GeometricPlanner:
                     w = float(np.hypot(*(floor_pts[j] - floor_pts[i])))
                     adj[i].append((j, w))
                     adj[j].append((i, w))
+        via: dict[int, npt.NDArray[np.float64]] = {}
+        if bent and node_ok[0]:
+            straight = {j for j, _ in adj[0]}
+            far = [j for j in range(1, n) if node_ok[j] and j not in straight
+                   and float(np.hypot(*(layout[j] - layout[0]))) <= radius]
+            # a bent way turns at its corners, where tracking cuts inside: it keeps a margin
+            # over the robot's body that a straight edge (tracked within millimetres) may not
+            need = max(min(clear, max(robot_clear, body)),
+                       body + (BENT_MARGIN_M if H is not None else BENT_MARGIN_PX))
+            for j, (poly, w) in _bent_edges(seen, pts, far, need, clear, H).items():
+                adj[0].append((j, w))
+                adj[j].append((0, w))
+                via[j] = poly
         reach = np.flatnonzero(np.isfinite(shortest_paths(adj)[0][1:])) + 1
         if not len(reach):
-            return best_chain(adj, np.zeros(n)), False
+            return best_chain(adj, np.zeros(n)), False, via
         cost = np.full(n, np.inf)
         # the mask may pinch a passage the robot fits through: when no reachable keypoint sees
         # the goal at this clearance, the cost-to-go asks with less
@@ -281,7 +317,136 @@ class GeometricPlanner:
                 break
         if not np.isfinite(cost[reach]).any():  # the goal is cut off: get as near as possible
             cost = np.hypot(*(floor_pts - goal_floor).T)
-        return best_chain(adj, cost), True
+        return best_chain(adj, cost), True, via
+
+
+#: The clearance a bent first edge keeps over the robot's body (floor metres; pixels without a
+#: homography): about a pixel of the far floor, plus what tracking cuts at a corner.
+BENT_MARGIN_M = 0.03
+BENT_MARGIN_PX = 1.5
+#: Descent pixels between two candidate corners of a bent edge (the pull tries every third).
+_BEND_STEP = 3
+#: The moves a descent of the geodesic distance tries: the 8 neighbours and the knight moves.
+_DESCENT_MOVES = [(dy, dx) for dy in range(-2, 3) for dx in range(-2, 3)
+                  if (dy, dx) != (0, 0) and abs(dy) + abs(dx) <= 3]
+
+
+def _bent_edges(seen: npt.NDArray[np.bool_], pts: npt.NDArray[np.float64], targets: list[int],
+                need: float, exempt: float, H: npt.NDArray[np.float64] | None
+                ) -> dict[int, tuple[npt.NDArray[np.float64], float]]:
+    """Bent edges from the robot (``pts[0]``) to the keypoints ``targets`` (rows of ``pts``).
+
+    The shortest way over the shown floor that keeps ``need`` (floor units with ``H``, pixels
+    otherwise) from non-floor, the robot's own disc of radius ``exempt`` counted free (it stands
+    there: non-floor within it is the shadow of what it is behind, as for its straight edges):
+    a descent of ``geodesic_distance`` from the robot, pulled straight wherever the straight
+    segment keeps ``need`` at every pixel (the test of the straight edges). node -> (the corners
+    strictly between the robot and the node, pixels [m, 2]; the floor length of the polyline).
+    """
+    from select2plan import geodesic_distance
+
+    if not targets:
+        return {}
+    robot = pts[0]
+    free = seen | _disc(seen.shape, robot, exempt, H)
+    try:
+        field = geodesic_distance(free, (float(robot[0]), float(robot[1])), clearance=need,
+                                  floor_homography=H)
+    except ValueError:  # the robot's own pixel lacks the clearance even so
+        return {}
+    clear_at = _clearance_probe(free, H)
+    robot_floor = _to_floor(H, robot[None])[0] if H is not None else robot
+    h, w = field.shape
+    home = (int(np.floor(robot[1] + 0.5)), int(np.floor(robot[0] + 0.5)))
+
+    def clear(a: npt.NDArray[np.float64], b: npt.NDArray[np.float64]) -> bool:
+        line = a + np.linspace(0, 1, max(2, int(np.hypot(*(b - a))) + 1))[:, None] * (b - a)
+        fl = _to_floor(H, line) if H is not None else line
+        away = np.hypot(*(fl - robot_floor).T) >= exempt
+        return bool((clear_at(line)[away] >= need).all())
+
+    out: dict[int, tuple[npt.NDArray[np.float64], float]] = {}
+    for j in targets:
+        r, c = int(np.floor(pts[j, 1] + 0.5)), int(np.floor(pts[j, 0] + 0.5))
+        if not (0 <= r < h and 0 <= c < w and np.isfinite(field[r, c])):
+            continue
+        way = _descend(field, (r, c), home)
+        if way is None:
+            continue
+        # robot, the descent's pixels (every _BEND_STEP-th), the keypoint
+        cand = [robot, *way[::-1][1:-1][::_BEND_STEP], pts[j]]
+        corners = [robot]
+        i = 0
+        while i < len(cand) - 1:
+            k = i + 1
+            if not clear(cand[i], cand[k]):
+                break
+            while k + 1 < len(cand) and clear(cand[i], cand[k + 1]):
+                k += 1
+            corners.append(cand[k])
+            i = k
+        if i != len(cand) - 1 or len(corners) < 3:  # blocked, or straight after all
+            continue
+        poly = np.asarray(corners, dtype=np.float64)
+        fl = _to_floor(H, poly) if H is not None else poly
+        out[j] = (poly[1:-1], float(np.hypot(*np.diff(fl, axis=0).T).sum()))
+    return out
+
+
+def _descend(field: npt.NDArray[np.float32], start: tuple[int, int], home: tuple[int, int]
+             ) -> list[npt.NDArray[np.float64]] | None:
+    """Pixels (x, y) from ``start`` down the distance ``field`` to its source ``home`` (row,
+    col), each step to the least of the 16 nearest pixels; None when it stalls short of it."""
+    h, w = field.shape
+    r, c = start
+    way = [np.array([c, r], dtype=np.float64)]
+    for _ in range(4 * (h + w)):
+        if abs(r - home[0]) <= 2 and abs(c - home[1]) <= 2:
+            way.append(np.array([home[1], home[0]], dtype=np.float64))
+            return way
+        best, nxt = field[r, c], None
+        for dy, dx in _DESCENT_MOVES:
+            rr, cc = r + dy, c + dx
+            if 0 <= rr < h and 0 <= cc < w and field[rr, cc] < best:
+                best, nxt = field[rr, cc], (rr, cc)
+        if nxt is None:
+            return None
+        r, c = nxt
+        way.append(np.array([c, r], dtype=np.float64))
+    return None
+
+
+def _disc(shape: tuple[int, ...], center: npt.NDArray[np.float64], radius: float,
+          H: npt.NDArray[np.float64] | None) -> npt.NDArray[np.bool_]:
+    """The pixels within ``radius`` of ``center`` (bool [H, W]): on the floor with ``H``
+    (image -> floor), in pixels otherwise."""
+    h, w = shape[:2]
+    out = np.zeros((h, w), dtype=bool)
+    if H is None:
+        bx = by = np.array([-radius, radius])
+        x0, x1 = center[0] + bx
+        y0, y1 = center[1] + by
+    else:
+        cf = _to_floor(H, center[None])[0]
+        a = np.linspace(0, 2 * np.pi, 64, endpoint=False)
+        ring = cf + radius * np.column_stack([np.cos(a), np.sin(a)])
+        img = _to_floor(np.linalg.inv(np.asarray(H, np.float64)), ring)
+        if not np.isfinite(img).all():
+            return out
+        x0, y0 = img.min(axis=0)
+        x1, y1 = img.max(axis=0)
+    c0, c1 = max(0, int(np.floor(x0)) - 2), min(w, int(np.ceil(x1)) + 3)
+    r0, r1 = max(0, int(np.floor(y0)) - 2), min(h, int(np.ceil(y1)) + 3)
+    if c0 >= c1 or r0 >= r1:
+        return out
+    ys, xs = np.mgrid[r0:r1, c0:c1]
+    xy = np.column_stack([xs.ravel(), ys.ravel()]).astype(np.float64)
+    if H is None:
+        d = np.hypot(*(xy - center).T)
+    else:
+        d = np.hypot(*(_to_floor(H, xy) - _to_floor(H, center[None])[0]).T)
+    out[r0:r1, c0:c1] = (d <= radius).reshape(r1 - r0, c1 - c0)
+    return out
 
 
 def _ring_spacing_of(layout: npt.NDArray[np.float64], ring: npt.NDArray[np.int32],
