@@ -603,3 +603,19 @@ def test_plan_waypoints_put_via_points_before_their_label():
         Plan(labels=[a, b], pixel_path=kp.path([a, b]), dangerous=[], explanation="",
              planner="t", keypoints=kp, via_px=[np.array([[np.nan, 1.0]]), via[1]]
              ).waypoints_px()
+
+
+def test_fallback_does_not_alternate_between_two_places_at_two_clearances():
+    """Seed 63, pair 0: from one place nothing is reachable at the full clearance, so the
+    fallback plans at the body's and its cost-to-go goes through a passage open only at that
+    clearance; from the next place the full clearance plans again, and its cost-to-go (the
+    wide detour) sent the robot back: 35 plans alternating between the two, gave up after
+    120 s. An end must now make progress at the body's clearance too, so the robot goes on
+    through the passage and reaches the goal."""
+    f, sc = _seeded_pair(63, 0)
+    run = run_closed_loop(sc, f.robot.floor, (f.goal.floor_x, f.goal.floor_y),
+                          GeometricPlanner(keypoints=f.keypoint_params),
+                          params=f.keypoint_params, keep_frames=False, max_plans=12)
+    assert run.reached and not run.collided, run.stop_reason
+    places = {tuple(np.round(p.pose[:2], 2)) for p in run.plans}
+    assert len(places) == len(run.plans)  # never planned twice from the same place

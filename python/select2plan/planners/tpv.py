@@ -222,10 +222,11 @@ class GeometricPlanner:
         if self.bent_start:
             tries += [(self.far_neighbour or self.neighbour, c, True) for c in clears]
         via_px: list[npt.NDArray[np.float64]] = []
+        fields: dict[float, npt.NDArray[np.float32] | None] = {}
         for neighbour, clear, bent in tries:
             choice, reached, via = self._search(seen, pts, layout, floor_pts, clear_at,
                                                 kp_clear, clear, goal, goal_floor, H,
-                                                neighbour * spacing, bent=bent)
+                                                neighbour * spacing, fields, bent=bent)
             used = clear
             if choice.end is not None:
                 nodes = choice.nodes[: self.horizon]
@@ -253,11 +254,13 @@ class GeometricPlanner:
                 clear_at: Callable[[npt.NDArray[np.float64]], npt.NDArray[np.float64]],
                 kp_clear: npt.NDArray[np.float64], clear: float, goal: tuple[float, float],
                 goal_floor: npt.NDArray[np.float64], H: npt.NDArray[np.float64] | None,
-                radius: float, bent: bool = False
+                radius: float, fields: dict[float, npt.NDArray[np.float32] | None],
+                bent: bool = False
                 ) -> tuple[ChainChoice, bool, dict[int, npt.NDArray[np.float64]]]:
         """The keypoint graph at one clearance (edges up to ``radius`` in the layout's units)
         and its best chain; whether any keypoint is reachable; with ``bent``, the via points of
-        the robot's bent edges (node -> pixel points between the robot and the node)."""
+        the robot's bent edges (node -> pixel points between the robot and the node).
+        ``fields`` caches the frame's cost-to-go per clearance across the tries."""
         n = len(pts)
         node_ok = np.concatenate([[True], kp_clear >= clear])
         robot_clear = float(clear_at(pts[:1])[0])
@@ -306,10 +309,16 @@ class GeometricPlanner:
         if not len(reach):
             return best_chain(adj, np.zeros(n)), False, via
         cost = np.full(n, np.inf)
+
+        def field_at(c: float) -> npt.NDArray[np.float32] | None:
+            if c not in fields:  # one field per clearance and frame, whatever the try
+                fields[c] = cost_to_go(seen, goal, clearance=c, floor_homography=H)
+            return fields[c]
+
         # the mask may pinch a passage the robot fits through: when no reachable keypoint sees
         # the goal at this clearance, the cost-to-go asks with less
         for ctg_clear in (clear, clear / 2, 0.0):
-            field = cost_to_go(seen, goal, clearance=ctg_clear, floor_homography=H)
+            field = field_at(ctg_clear)
             if field is None:
                 break
             cost = sample_field(field, pts)
@@ -317,6 +326,17 @@ class GeometricPlanner:
                 break
         if not np.isfinite(cost[reach]).any():  # the goal is cut off: get as near as possible
             cost = np.hypot(*(floor_pts - goal_floor).T)
+        elif ctg_clear == clear and clear > body:
+            # progress must hold for the body too: where a passage is open at the body's
+            # clearance only, the wider detour's field would send the robot back the way the
+            # body's field brought it (plans alternating between two places); an end no nearer
+            # the goal at the body's clearance is no end
+            thin = field_at(body)
+            if thin is not None:
+                c_body = sample_field(thin, pts)
+                if np.isfinite(c_body[0]):
+                    cost = np.where(c_body < c_body[0], cost, np.inf)
+                    cost[0] = sample_field(field, pts[:1])[0]
         return best_chain(adj, cost), True, via
 
 
