@@ -20,8 +20,9 @@
 //! that are both near non-passable ones (not *interior*: some pixel within max-norm 4 is not
 //! passable). A move is allowed only when every pixel whose closed square the straight move meets
 //! is passable (no corner cutting), and costs the distance between the two pixel centres (in
-//! floor units: between their floor points). Reachable pixels are exactly the 4-connected
-//! component of passable pixels that holds the goal; the others are infinite.
+//! floor units: between their floor points; floor units add the thin pixels' moves below).
+//! Reachable pixels are exactly the 4-connected component of passable pixels that holds the
+//! goal; the others are infinite.
 //!
 //! **Error bound.** Every move is a straight segment that meets only passable pixels, so the
 //! result is never below the *any-angle distance*: the shortest polyline through pixel centres
@@ -44,15 +45,37 @@
 //! every pixel takes every move: on open floor the bound stays 2.75 % up to the map's curvature
 //! over one move, for anisotropy (ratio of the Jacobian's singular values) up to about 4. Where
 //! the passable floor is at least 2 pixels thick (every passable pixel in a 2 x 2 passable
-//! block) the tests find at most 4.5 % and check 6.1 % (anisotropy up to 3). In corridors a
-//! single pixel wide only short moves fit, and anisotropy makes them poor: up to 10 %, 17 % and
-//! 34 % at anisotropy 1.5, 2 and 3 (worst over every direction up to 40 pixels).
+//! block) the tests find at most 4.5 % and check 6.1 % (anisotropy up to 3).
+//!
+//! **Thin floor (floor units).** In a corridor a single pixel wide only short moves fit, and
+//! anisotropy makes them poor (the stencil alone: 10 %, 17 % and 34 % at anisotropy 1.5, 2
+//! and 3). So a *thin* pixel (passable, in no 2 x 2 passable block) also moves straight to
+//! every other thin pixel within [`THIN_RADIUS`] (40 pixels) whose segment meets only passable
+//! pixels, none of them *open* (its 5 x 5 block passable: across open floor the stencil does
+//! as well), at the floor distance between the centres ([`thin_moves`]; stored at both ends,
+//! so the graph stays undirected; the sweeps and Dijkstra both use them). In a straight
+//! corridor this is the straight segment wherever the corridor's period fits in the radius;
+//! longer periods are followed by chords between pixel centres within 0.71 pixels of the line.
+//! Measured over every primitive corridor direction up to 40 pixels (both axes' order, the
+//! anisotropy along 8 directions): at most 1.0 %, 1.8 % and 3.9 % at anisotropy 1.5, 2 and 3
+//! (the worst direction is (31, 29), whose period exceeds the radius); random masks full of
+//! single-pixel corridors and necks under cameras (anisotropy up to about 3) or stretches of up
+//! to 3 along an image axis: at most 5.3 % (3000 masks; the tests check 8 %). The range
+//! is anisotropy <= 3. Outside it, and for a stretch up to 3 along an oblique direction, a short
+//! path squeezed between obstacle corners at both of its ends (thick or thin floor: the
+//! stencil's short moves are all that fit there) can be up to about 13 % long (1 to 4 random
+//! masks of 5-16 pixels in 1000 under such a stretch); thin moves do not change that.
+//! Work: one scan of a precomputed tree of the rays within the radius ([`ray_tree`]) per thin
+//! pixel, skipping a ray's rest at its first blocked or open pixel, so a corridor costs about
+//! its visible length and open floor nothing; masks with no thin pixel (and pixel units) build
+//! no extra moves and give the same result as before.
 //!
 //! **Solver.** The distances are the fixed point of `d(u) = min over moves (d(v) + cost)`,
 //! reached by Gauss-Seidel sweeps over the rows (see [`sweeps`]), which read memory in order
 //! and vectorise; a scene settles in a few sweeps. A maze that needs more than [`MAX_SWEEPS`]
 //! falls back to Dijkstra on the same graph ([`dijkstra`]: a ring of unit buckets in pixels, a
-//! radix heap in floor units). Both are exact on the graph and agree (a test). In floor units a
+//! radix heap in floor units). Both are exact on the graph and agree (a test). A row with thin
+//! pixels' moves is recomputed, in either direction, when any row those moves reach changed. In floor units a
 //! pixel's pull starts from its own distance and, with AVX2, takes a move's square root only
 //! where the squared cost shows that the move may be shorter ([`pull_floor_avx2`]), so settled
 //! rows cost no square roots; the along-row passes scan for the first pixel they change. Every
@@ -309,6 +332,9 @@ pub fn geodesic_distance(mask: &Mask<'_>, params: &GeodesicParams) -> Result<Vec
     let short = if map.is_some() { dirs.len() } else { short };
     let moves = build_moves(&dirs, short, wp);
     let interior = interior_flags(&passable, hp, wp, pad);
+    let extra = coords
+        .as_ref()
+        .and_then(|(xs, ys)| thin_moves(&passable, &interior, hp, wp, pad, xs, ys, &dirs));
     let graph = Graph {
         h,
         w,
@@ -319,6 +345,7 @@ pub fn geodesic_distance(mask: &Mask<'_>, params: &GeodesicParams) -> Result<Vec
         short,
         moves,
         coords,
+        extra,
     };
     let goal = (gr + pad) * wp + gc + pad;
     let dist = sweeps(&graph, goal).unwrap_or_else(|| dijkstra(&graph, goal));
@@ -611,6 +638,332 @@ fn repad(a: Vec<f32>, h: usize, w: usize, from: usize, to: usize) -> Vec<f32> {
     out
 }
 
+/// Longest (Euclidean, pixels) of the extra moves between thin pixels in floor units.
+const THIN_RADIUS: i32 = 40;
+
+/// One step of the precomputed ray tree of [`ray_tree`]: a pixel a segment from the origin meets
+/// (it must be passable and not open), or a pixel centre the segment reaches (a target).
+#[derive(Clone, Copy, Debug)]
+struct RayStep {
+    dx: i32,
+    dy: i32,
+    target: bool,
+    /// A target of a primitive direction (the first along its ray).
+    first: bool,
+    /// One past the last step of this one's subtree (preorder).
+    end: u32,
+}
+
+/// Every segment from the origin's centre to a pixel centre within [`THIN_RADIUS`], as a tree
+/// in preorder: for each primitive direction (a, b) the pixels the ray to the farthest multiple
+/// K (a, b) meets, in the order it enters their closed squares, with a target step for k (a, b)
+/// after every pixel entered before that centre (so the steps above a target are exactly the
+/// pixels its segment meets, [`segment_pixels`]); rays that enter the same pixels in the same
+/// order share the path. A scan that skips a step's subtree when its pixel is blocked visits
+/// only the segments that are clear up to there.
+fn ray_tree() -> &'static [RayStep] {
+    static TREE: std::sync::OnceLock<Vec<RayStep>> = std::sync::OnceLock::new();
+    TREE.get_or_init(|| {
+        // Children by (dx, dy, target), built as a trie, then flattened.
+        struct Node {
+            step: (i32, i32, bool),
+            kids: Vec<usize>,
+        }
+        let mut nodes = vec![Node {
+            step: (0, 0, false),
+            kids: Vec::new(),
+        }];
+        let r2 = THIN_RADIUS * THIN_RADIUS;
+        for a in -THIN_RADIUS..=THIN_RADIUS {
+            for b in -THIN_RADIUS..=THIN_RADIUS {
+                if (a, b) == (0, 0) || a * a + b * b > r2 || gcd_i(a.abs(), b.abs()) != 1 {
+                    continue;
+                }
+                // The farthest multiple within the radius.
+                let mut big = 1;
+                while (big + 1) * (big + 1) * (a * a + b * b) <= r2 {
+                    big += 1;
+                }
+                // Pixels met by the whole ray, with the parameter (in units of (a, b)) at which
+                // the ray enters each closed square.
+                let mut seq: Vec<(f64, (i32, i32, bool))> = segment_pixels(big * a, big * b)
+                    .into_iter()
+                    .map(|(i, j)| (enter_param(a, b, i, j), (i, j, false)))
+                    .collect();
+                for k in 1..=big {
+                    seq.push((k as f64, (k * a, k * b, true)));
+                }
+                // Ties between checks do not matter; a target comes after every pixel entered
+                // before it (none is entered exactly at a centre).
+                seq.sort_by(|x, y| x.0.total_cmp(&y.0).then(x.1 .2.cmp(&y.1 .2)));
+                let mut at = 0usize;
+                for (_, step) in seq {
+                    let found = nodes[at]
+                        .kids
+                        .iter()
+                        .copied()
+                        .find(|&k| nodes[k].step == step);
+                    at = match found {
+                        Some(k) => k,
+                        None => {
+                            nodes.push(Node {
+                                step,
+                                kids: Vec::new(),
+                            });
+                            let k = nodes.len() - 1;
+                            nodes[at].kids.push(k);
+                            k
+                        }
+                    };
+                }
+            }
+        }
+        let mut out: Vec<RayStep> = Vec::with_capacity(nodes.len());
+        // Iterative preorder: (node, whether its subtree is done).
+        let mut stack: Vec<(usize, Option<usize>)> =
+            nodes[0].kids.iter().rev().map(|&k| (k, None)).collect();
+        while let Some((k, slot)) = stack.pop() {
+            match slot {
+                Some(i) => out[i].end = out.len() as u32,
+                None => {
+                    let (dx, dy, target) = nodes[k].step;
+                    out.push(RayStep {
+                        dx,
+                        dy,
+                        target,
+                        first: target && gcd_i(dx.abs(), dy.abs()) == 1,
+                        end: 0,
+                    });
+                    stack.push((k, Some(out.len() - 1)));
+                    stack.extend(nodes[k].kids.iter().rev().map(|&c| (c, None)));
+                }
+            }
+        }
+        out
+    })
+}
+
+fn gcd_i(a: i32, b: i32) -> i32 {
+    if b == 0 {
+        a
+    } else {
+        gcd_i(b, a % b)
+    }
+}
+
+/// The parameter t (the ray is t (a, b), t >= 0) at which the ray enters the closed square of
+/// pixel (i, j) (slab method; the ray is known to meet it).
+fn enter_param(a: i32, b: i32, i: i32, j: i32) -> f64 {
+    let slab = |d: i32, c: i32| -> f64 {
+        if d == 0 {
+            0.0
+        } else {
+            let (t0, t1) = ((c as f64 - 0.5) / d as f64, (c as f64 + 0.5) / d as f64);
+            t0.min(t1)
+        }
+    };
+    slab(a, i).max(slab(b, j)).max(0.0)
+}
+
+/// The extra moves of thin pixels (floor units): for every passable pixel that lies in no 2 x 2
+/// block of passable pixels, a move to every other such pixel within [`THIN_RADIUS`] whose
+/// segment meets only passable pixels none of which is *open* (its 5 x 5 block passable),
+/// costing the floor distance between the two floor points; stored at both ends (CSR over the
+/// thin pixels that have any), so the graph stays undirected.
+struct Extra {
+    /// Padded indices of the pixels with extra moves, increasing.
+    nodes: Vec<u32>,
+    /// Node k's moves are `adj[start[k]..start[k + 1]]`: (destination, cost).
+    start: Vec<u32>,
+    adj: Vec<(u32, f32)>,
+    /// Nodes of (unpadded) row r: `row_nodes[r]..row_nodes[r + 1]`.
+    row_nodes: Vec<u32>,
+    /// Per (unpadded) row, the first and last row its extra moves reach (itself when none).
+    reach: Vec<(u32, u32)>,
+}
+
+impl Extra {
+    /// The extra moves of padded pixel `u` (none for most pixels).
+    fn of(&self, u: usize) -> &[(u32, f32)] {
+        match self.nodes.binary_search(&(u as u32)) {
+            Ok(k) => &self.adj[self.start[k] as usize..self.start[k + 1] as usize],
+            Err(_) => &[],
+        }
+    }
+}
+
+/// Builds [`Extra`] on the padded grid (`pad` at least 2); `None` when no pixel is thin. Moves
+/// the graph already has at the same cost are left out: `stencil`'s, and k (a, b) for k >= 2
+/// when the thin pixel at (k - 1) (a, b) makes a chain along the same segment.
+#[allow(clippy::too_many_arguments)]
+fn thin_moves(
+    passable: &[u8],
+    interior: &[u8],
+    hp: usize,
+    wp: usize,
+    pad: usize,
+    xs: &[f32],
+    ys: &[f32],
+    stencil: &[(i32, i32)],
+) -> Option<Extra> {
+    let (h, w) = (hp - 2 * pad, wp - 2 * pad);
+    debug_assert!(pad >= 2);
+    let span = 2 * MAX_REFINED_NORM + 1;
+    let mut moves = vec![false; (span * span) as usize];
+    for &(dx, dy) in stencil {
+        moves[((dy + MAX_REFINED_NORM) * span + dx + MAX_REFINED_NORM) as usize] = true;
+    }
+    let in_stencil = |dx: i32, dy: i32| {
+        dx.abs().max(dy.abs()) <= MAX_REFINED_NORM
+            && moves[((dy + MAX_REFINED_NORM) * span + dx + MAX_REFINED_NORM) as usize]
+    };
+    let p = |i: usize| passable[i] != 0;
+    // Thin: passable, in no passable 2 x 2 block (the padding is not passable); an interior
+    // pixel never is.
+    let thin_at = |i: usize| {
+        interior[i] == 0
+            && p(i)
+            && !(p(i - 1) && p(i - wp) && p(i - wp - 1)
+                || p(i + 1) && p(i - wp) && p(i - wp + 1)
+                || p(i - 1) && p(i + wp) && p(i + wp - 1)
+                || p(i + 1) && p(i + wp) && p(i + wp + 1))
+    };
+    let thin_rows: Vec<Vec<u32>> = (0..h)
+        .into_par_iter()
+        .map(|r| {
+            let base = (r + pad) * wp + pad;
+            (base..base + w)
+                .filter(|&i| thin_at(i))
+                .map(|i| i as u32)
+                .collect()
+        })
+        .collect();
+    if thin_rows.iter().all(Vec::is_empty) {
+        return None;
+    }
+    let mut thin = vec![0u8; hp * wp];
+    for &i in thin_rows.iter().flatten() {
+        thin[i as usize] = 1;
+    }
+    // Pixels a segment may cross: passable and not open (every pixel within max-norm 2
+    // passable: open floor is left to the stencil); looked at only where a scan gets to.
+    let narrow = |v: usize| {
+        p(v) && interior[v] == 0
+            && !(v - 2 * wp..=v + 2 * wp)
+                .step_by(wp)
+                .all(|c| passable[c - 2..=c + 2].iter().all(|&x| x != 0))
+    };
+    let tree = ray_tree();
+    let offs: Vec<isize> = tree
+        .iter()
+        .map(|s| s.dy as isize * wp as isize + s.dx as isize)
+        .collect();
+    // Pairs (u, v) with u < v, found from u; per row in row order.
+    let pairs: Vec<Vec<(u32, u32, f32)>> = thin_rows
+        .par_iter()
+        .enumerate()
+        .map(|(r, row)| {
+            let mut out = Vec::new();
+            for &u in row {
+                let u = u as usize;
+                let c = u % wp;
+                let mut i = 0usize;
+                // Whether the last target on the current ray was thin (after its first target a
+                // ray's steps are its own: no other ray shares them).
+                let mut prev_thin = false;
+                while i < tree.len() {
+                    let s = &tree[i];
+                    // Steps outside the image (the padding is narrower than the radius).
+                    let (rr, cc) = (r as i64 + s.dy as i64, (c - pad) as i64 + s.dx as i64);
+                    if rr < 0 || cc < 0 || rr >= h as i64 || cc >= w as i64 {
+                        i = s.end as usize;
+                        continue;
+                    }
+                    let v = u.wrapping_add_signed(offs[i]);
+                    if s.target {
+                        let thin_v = thin[v] != 0;
+                        // Not needed: a stencil move, or k (a, b) (k >= 2) when (k - 1) (a, b) is
+                        // thin (the chain through it is the same straight segment: its floor
+                        // lengths add up, as a homography keeps lines straight).
+                        let needless = if s.first {
+                            in_stencil(s.dx, s.dy)
+                        } else {
+                            prev_thin
+                        };
+                        if thin_v && v > u && !needless {
+                            let (ex, ey) = (xs[v] - xs[u], ys[v] - ys[u]);
+                            out.push((u as u32, v as u32, (ex * ex + ey * ey).sqrt()));
+                        }
+                        prev_thin = thin_v;
+                        i += 1;
+                    } else if narrow(v) {
+                        i += 1;
+                    } else {
+                        i = s.end as usize;
+                    }
+                }
+            }
+            out
+        })
+        .collect();
+    let nodes: Vec<u32> = thin_rows.into_iter().flatten().collect();
+    let node_of = |i: u32| nodes.binary_search(&i).expect("thin pixel");
+    let mut deg = vec![0u32; nodes.len() + 1];
+    for &(u, v, _) in pairs.iter().flatten() {
+        deg[node_of(u) + 1] += 1;
+        deg[node_of(v) + 1] += 1;
+    }
+    for k in 1..deg.len() {
+        deg[k] += deg[k - 1];
+    }
+    let start = deg;
+    let mut fill = start.clone();
+    let mut adj = vec![(0u32, 0f32); start[nodes.len()] as usize];
+    for &(u, v, cost) in pairs.iter().flatten() {
+        let (a, b) = (node_of(u), node_of(v));
+        adj[fill[a] as usize] = (v, cost);
+        fill[a] += 1;
+        adj[fill[b] as usize] = (u, cost);
+        fill[b] += 1;
+    }
+    // Keep the nodes that have moves.
+    let mut keep_nodes = Vec::new();
+    let mut keep_start = vec![0u32];
+    let mut keep_adj = Vec::with_capacity(adj.len());
+    for (k, &u) in nodes.iter().enumerate() {
+        let e = &adj[start[k] as usize..start[k + 1] as usize];
+        if !e.is_empty() {
+            keep_nodes.push(u);
+            keep_adj.extend_from_slice(e);
+            keep_start.push(keep_adj.len() as u32);
+        }
+    }
+    if keep_nodes.is_empty() {
+        return None;
+    }
+    let mut row_nodes = vec![0u32; h + 1];
+    let mut reach_rows: Vec<(u32, u32)> = (0..h as u32).map(|r| (r, r)).collect();
+    for (k, &u) in keep_nodes.iter().enumerate() {
+        let r = u as usize / wp - pad;
+        row_nodes[r + 1] += 1;
+        for &(v, _) in &keep_adj[keep_start[k] as usize..keep_start[k + 1] as usize] {
+            let rv = (v as usize / wp - pad) as u32;
+            let e = &mut reach_rows[r];
+            *e = (e.0.min(rv), e.1.max(rv));
+        }
+    }
+    for r in 1..=h {
+        row_nodes[r] += row_nodes[r - 1];
+    }
+    Some(Extra {
+        nodes: keep_nodes,
+        start: keep_start,
+        adj: keep_adj,
+        row_nodes,
+        reach: reach_rows,
+    })
+}
+
 /// The graph on the padded grid: passable pixels, the stencil and the costs.
 struct Graph {
     h: usize,
@@ -626,6 +979,8 @@ struct Graph {
     short: usize,
     /// Floor units: the floor point (x, y arrays) of every passable pixel.
     coords: Option<(Vec<f32>, Vec<f32>)>,
+    /// Floor units: the extra moves of thin pixels.
+    extra: Option<Extra>,
 }
 
 impl Graph {
@@ -713,11 +1068,17 @@ fn sweeps(g: &Graph, goal: usize) -> Option<Vec<f32>> {
         };
         for r in order {
             // Rows this one pulls from (pad rows on the sweep's side) and itself.
-            let (lo, hi) = if up {
+            let (mut lo, mut hi) = if up {
                 (r, (r + pad).min(rows - 1))
             } else {
                 (r.saturating_sub(pad), r)
             };
+            // Extra moves pull from rows on both sides, in both directions.
+            if let Some(x) = &g.extra {
+                let (a, b) = x.reach[r];
+                lo = lo.min(a as usize);
+                hi = hi.max(b as usize);
+            }
             let last = done[usize::from(up)][r];
             if changed[lo..=hi].iter().all(|&e| e <= last) {
                 continue;
@@ -967,6 +1328,21 @@ fn relax_row(
             improved = true;
         }
     }
+    // Thin pixels: their extra moves.
+    if let Some(x) = &g.extra {
+        for k in x.row_nodes[r] as usize..x.row_nodes[r + 1] as usize {
+            let u = x.nodes[k] as usize;
+            let mut du = d[u];
+            for &(v, cost) in &x.adj[x.start[k] as usize..x.start[k + 1] as usize] {
+                let cand = d[v as usize] + cost;
+                du = if cand < du { cand } else { du };
+            }
+            if du < d[u] {
+                d[u] = du;
+                improved = true;
+            }
+        }
+    }
     // Along the row: hcost[c] is the cost between columns c - 1 and c.
     if let Some((xs, ys)) = &g.coords {
         let (ux, uy) = (&xs[base..base + w], &ys[base..base + w]);
@@ -1081,6 +1457,15 @@ fn dijkstra(g: &Graph, goal: usize) -> Vec<f32> {
             if nd < d[v] && g.allowed(u, v, inner, mv) {
                 d[v] = nd;
                 push(v as u32, nd);
+            }
+        }
+        if let (false, Some(x)) = (inner, &g.extra) {
+            for &(v, cost) in x.of(u) {
+                let nd = du + cost;
+                if nd < d[v as usize] {
+                    d[v as usize] = nd;
+                    push(v, nd);
+                }
             }
         }
     };
@@ -1715,6 +2100,9 @@ mod tests {
             let (xs, ys) = floor_points_checked(&mask, fm, goal, 3).unwrap();
             (repad(xs, h, w, 3, pad), repad(ys, h, w, 3, pad))
         });
+        let extra = coords
+            .as_ref()
+            .and_then(|(xs, ys)| thin_moves(&passable, &interior, hp, wp, pad, xs, ys, &dirs));
         let g = Graph {
             h,
             w,
@@ -1725,6 +2113,7 @@ mod tests {
             moves,
             short,
             coords,
+            extra,
         };
         let goal = (goal[1] as usize + pad) * wp + goal[0] as usize + pad;
         (g, goal)
@@ -1734,6 +2123,7 @@ mod tests {
     fn sweeps_equal_dijkstra() {
         let mut s = 11u64;
         let persp = [0.02, 0.001, -3.0, 0.0005, -0.012, 4.0, 0.0002, 0.004, 1.0];
+        let mut with_thin_moves = 0;
         for trial in 0..60 {
             let h = 8 + (lcg(&mut s) % 40) as usize;
             let w = 8 + (lcg(&mut s) % 50) as usize;
@@ -1745,6 +2135,7 @@ mod tests {
             m[h / 2 * w + w / 2] = 1;
             let hm = (trial % 2 == 1).then_some(persp);
             let (g, gi) = graph_of(&m, h, w, goal, hm);
+            with_thin_moves += usize::from(g.extra.is_some());
             let a = sweeps(&g, gi).expect("converges");
             let b = dijkstra(&g, gi);
             for (i, (x, y)) in a.iter().zip(&b).enumerate() {
@@ -1757,6 +2148,8 @@ mod tests {
                 }
             }
         }
+        // Most floor-units trials have thin pixels' moves (both solvers use them).
+        assert!(with_thin_moves >= 20, "{with_thin_moves}");
     }
 
     #[test]
@@ -1926,6 +2319,101 @@ mod tests {
                 assert_eq!(got_b, want_b, "trial {trial} backward");
             }
         }
+    }
+
+    #[test]
+    fn ray_tree_targets_follow_exactly_their_segment_pixels() {
+        // Every pixel centre within the radius is one target, and the checks on the way to it
+        // are exactly the pixels its segment meets (the line-of-sight rule of the moves).
+        let tree = ray_tree();
+        let mut seen = std::collections::HashSet::new();
+        let mut path: Vec<(usize, (i32, i32))> = Vec::new();
+        for (i, s) in tree.iter().enumerate() {
+            while path.last().is_some_and(|&(k, _)| tree[k].end as usize <= i) {
+                path.pop();
+            }
+            if s.target {
+                let mut want = segment_pixels(s.dx, s.dy);
+                want.sort();
+                let mut got: Vec<(i32, i32)> = path
+                    .iter()
+                    .filter(|&&(k, _)| !tree[k].target)
+                    .map(|&(_, p)| p)
+                    .collect();
+                got.sort();
+                assert_eq!(got, want, "target ({}, {})", s.dx, s.dy);
+                assert!(seen.insert((s.dx, s.dy)), "({}, {}) twice", s.dx, s.dy);
+            }
+            assert!(s.end as usize > i);
+            path.push((i, (s.dx, s.dy)));
+        }
+        let r = THIN_RADIUS;
+        let all = (-r..=r)
+            .flat_map(|a| (-r..=r).map(move |b| (a, b)))
+            .filter(|&(a, b)| (a, b) != (0, 0) && a * a + b * b <= r * r)
+            .count();
+        assert_eq!(seen.len(), all);
+    }
+
+    /// Floor-units distance along a single-pixel corridor (the pixels the segment (0, 0) ->
+    /// (a, b) meets) under the linear map `m`, over the straight floor length.
+    fn corridor_ratio(a: i32, b: i32, m: [f64; 4]) -> f64 {
+        let (w, h) = (a.unsigned_abs() as usize + 3, b.unsigned_abs() as usize + 3);
+        let (ox, oy) = (if a < 0 { w - 2 } else { 1 }, if b < 0 { h - 2 } else { 1 });
+        let mut mask = vec![0u8; h * w];
+        mask[oy * w + ox] = 1;
+        for (i, j) in segment_pixels(a, b) {
+            mask[(oy as i32 + j) as usize * w + (ox as i32 + i) as usize] = 1;
+        }
+        let hm = [m[0], m[1], 0.5, m[2], m[3], -0.25, 0.0, 0.0, 1.0];
+        let d = geodesic_distance(
+            &Mask::new(&mask, h, w).unwrap(),
+            &GeodesicParams {
+                goal: [ox as f64, oy as f64],
+                clearance: 0.0,
+                floor_homography: Some(hm),
+            },
+        )
+        .unwrap();
+        let end = (oy as i32 + b) as usize * w + (ox as i32 + a) as usize;
+        let (fx, fy) = (
+            m[0] * a as f64 + m[1] * b as f64,
+            m[2] * a as f64 + m[3] * b as f64,
+        );
+        d[end] as f64 / (fx * fx + fy * fy).sqrt()
+    }
+
+    #[test]
+    fn single_pixel_corridors_under_anisotropy_are_within_8_percent() {
+        // Anisotropy 3 (singular values 0.01 and 0.03) stretched along 8 directions; every
+        // primitive corridor direction up to 24 pixels in every quadrant. Without the thin
+        // pixels' extra moves the direction (5, 4) alone is 34 % long.
+        let mut worst = (0f64, (0, 0), 0);
+        for k in 0..8 {
+            let t = k as f64 * std::f64::consts::PI / 8.0;
+            let (c, s) = (t.cos(), t.sin());
+            // R diag(1, 3) R^T / 100.
+            let m = [
+                (c * c + 3.0 * s * s) / 100.0,
+                (1.0 - 3.0) * c * s / 100.0,
+                (1.0 - 3.0) * c * s / 100.0,
+                (s * s + 3.0 * c * c) / 100.0,
+            ];
+            for a in 1..=24i32 {
+                for b in 0..=24i32 {
+                    if gcd(a, b) != 1 {
+                        continue;
+                    }
+                    for (x, y) in [(a, b), (-b, a)] {
+                        let r = corridor_ratio(x, y, m);
+                        if r > worst.0 {
+                            worst = (r, (x, y), k);
+                        }
+                    }
+                }
+            }
+        }
+        assert!(worst.0 >= 1.0 - 1e-5 && worst.0 <= 1.08, "worst {worst:?}");
     }
 
     fn lcg(seed: &mut u64) -> u64 {

@@ -249,9 +249,9 @@ def thick(mask: np.ndarray) -> np.ndarray:
     return out.astype(np.uint8)
 
 
-#: Floor units, worst over every direction up to 40 pixels of a corridor a single pixel wide, at
-#: anisotropy 3 (the docstring's figure; the test cameras stay under it).
-CORRIDOR_ANISOTROPY_3 = 1.342
+#: Floor units, the bound the docstring states wherever the floor is thin (single-pixel corridors
+#: and necks, anisotropy up to 3): the issue's 8 %.
+FLOOR_UNITS = 1.08
 
 
 @settings(max_examples=40, deadline=None)
@@ -277,8 +277,8 @@ def test_floor_units_match_an_explicit_mapping(seed, h, w, blobs):
 def test_floor_clearance_is_the_floor_distance_to_the_border(seed, h, w, blobs, clearance_px):
     """Clearance in floor units: passable exactly where the floor distance from the pixel's
     floor point to the nearest non-floor pixel bordering the floor (brute force here) is at
-    least the clearance; reachable exactly on the goal's component; never below the reference
-    (a single-pixel neck may cost up to the corridor figure above)."""
+    least the clearance; reachable exactly on the goal's component; within the floor-units bound
+    of the reference (the passable floor has single-pixel corridors and necks)."""
     rng = np.random.default_rng(seed)
     hm = camera_homography(rng, h, w)
     fxy = apply_h(hm, h, w)
@@ -298,26 +298,139 @@ def test_floor_clearance_is_the_floor_distance_to_the_border(seed, h, w, blobs, 
     got = geodesic_distance(mask, goal, clearance=clearance, floor_homography=hm)
     assert not np.isfinite(got[~passable]).any()
     np.testing.assert_array_equal(np.isfinite(got), goal_component(passable, goal))
-    check_against_reference(got, any_angle(passable, goal, fxy), CORRIDOR_ANISOTROPY_3)
+    check_against_reference(got, any_angle(passable, goal, fxy), FLOOR_UNITS)
 
 
 def test_a_single_pixel_corridor_under_anisotropy():
-    """The documented weak spot: a one-pixel corridor along (5, 4) under an anisotropic affine
-    map (floor = 0.01 * diag(1, 2) * pixels) is followed within the anisotropy-2 figure (17 %),
-    while a 2-pixel-thick one keeps the open-floor bound."""
+    """A one-pixel corridor along (5, 4), four periods long, under an affine map of anisotropy 2
+    stretched along the diagonal is followed within the floor-units bound (the 32-move stencil
+    alone was 17 % long: its short moves are all that fit), and a 2-pixel-thick one within the
+    open-floor bound."""
     a, b = 20, 16
+    m = corridor_mask(a, b)
+    hm = stretch(2.0, math.pi / 4)
+    straight = float(np.linalg.norm(hm[:2, :2] @ (a, b)))
+    thin = geodesic_distance(m, (1, 1), floor_homography=hm)[b + 1, a + 1]
+    assert straight * (1 - REL) <= thin <= straight * FLOOR_UNITS
+    wide = cv2.dilate(m, np.ones((2, 2), np.uint8))
+    got = geodesic_distance(wide, (1, 1), floor_homography=hm)[b + 1, a + 1]
+    assert straight * (1 - REL) <= got <= straight * (OPEN_FLOOR + REL)
+
+
+def corridor_mask(a: int, b: int) -> np.ndarray:
+    """The pixels the segment (1, 1) -> (1 + a, 1 + b) meets (a, b >= 0), in a frame of one
+    pixel of non-floor: a corridor a single pixel wide."""
     m = np.zeros((b + 3, a + 3), np.uint8)
     for i in range(a + 1):
         for j in range(b + 1):
             if abs(2 * (j * a - i * b)) <= a + b:
                 m[j + 1, i + 1] = 1
-    hm = np.diag([0.01, 0.02, 1.0])
-    straight = math.hypot(0.01 * a, 0.02 * b)
-    thin = geodesic_distance(m, (1, 1), floor_homography=hm)[b + 1, a + 1]
-    assert straight * (1 - REL) <= thin <= straight * 1.1733
-    wide = cv2.dilate(m, np.ones((2, 2), np.uint8))
-    got = geodesic_distance(wide, (1, 1), floor_homography=hm)[b + 1, a + 1]
-    assert straight * (1 - REL) <= got <= straight * (OPEN_FLOOR + REL)
+    return m
+
+
+def stretch(aniso: float, angle: float, scale: float = 0.01) -> np.ndarray:
+    """Affine image -> floor map: scale * R(angle) diag(1, aniso) R(angle)^T, plus a shift."""
+    c, s = math.cos(angle), math.sin(angle)
+    r = np.array([[c, -s], [s, c]])
+    hm = np.eye(3)
+    hm[:2, :2] = scale * r @ np.diag([1.0, aniso]) @ r.T
+    hm[:2, 2] = (0.7, -0.4)
+    return hm
+
+
+@pytest.mark.parametrize("aniso", [1.5, 2.0, 3.0])
+def test_single_pixel_corridors_in_every_direction_are_within_the_bound(aniso):
+    """Every primitive corridor direction up to 40 pixels, the anisotropy along 4 directions and
+    the corridor both ways round: the floor distance between the corridor's ends is within the
+    floor-units bound of the straight segment (the any-angle distance: the corridor is exactly
+    its pixels). The 32-move stencil alone was 10 / 17 / 34 % long here (direction (5, 4))."""
+    worst = 0.0
+    for k in range(4):
+        hm = stretch(aniso, k * math.pi / 4)
+        for a in range(1, 41):
+            for b in range(a + 1):
+                if math.gcd(a, b) != 1:
+                    continue
+                for m, end in ((corridor_mask(a, b), (a + 1, b + 1)),
+                               (corridor_mask(a, b).T.copy(), (b + 1, a + 1))):
+                    d = geodesic_distance(m, (1, 1), floor_homography=hm)
+                    straight = float(np.linalg.norm(hm[:2, :2] @ (end[0] - 1, end[1] - 1)))
+                    ratio = d[end[1], end[0]] / straight
+                    assert ratio >= 1 - REL, (a, b, k)
+                    worst = max(worst, ratio)
+    assert worst <= FLOOR_UNITS
+    # The any-angle reference is the straight segment (checked on one corridor).
+    m = corridor_mask(9, 7)
+    fxy = apply_h(stretch(aniso, 0.3), *m.shape)
+    ref = any_angle(m != 0, (1, 1), fxy)
+    assert ref[8, 10] == pytest.approx(np.linalg.norm(fxy[8, 10] - fxy[1, 1]), rel=1e-9)
+
+
+def thin_floor_mask(rng: np.random.Generator, h: int, w: int) -> np.ndarray:
+    """Random non-floor blobs on floor, then single-pixel 4-connected corridors of floor drawn
+    across them and 1-pixel holes punched in single-pixel walls: thin floor everywhere."""
+    m = random_mask(rng, h, w, int(rng.integers(1, 6)))
+    for _ in range(int(rng.integers(0, 3))):
+        p = (int(rng.integers(-2, w + 2)), int(rng.integers(-2, h + 2)))
+        q = (int(rng.integers(-2, w + 2)), int(rng.integers(-2, h + 2)))
+        cv2.line(m, p, q, 0, 1, cv2.LINE_8)  # a wall (8-connected: no corner to cut through)
+        y, x = int(rng.integers(0, h)), int(rng.integers(0, w))
+        m[y, x] = 1  # a neck, wherever it falls
+    for _ in range(int(rng.integers(1, 4))):
+        p = (int(rng.integers(0, w)), int(rng.integers(0, h)))
+        q = (int(rng.integers(0, w)), int(rng.integers(0, h)))
+        cv2.line(m, p, q, 1, 1, cv2.LINE_4)
+    return m
+
+
+#: Stretch directions of the affine maps in the random-mask tests: the image axes, as a camera's
+#: foreshortening (along the image's vertical, tilted by its roll). At oblique directions a short
+#: path squeezed between obstacle corners at both ends can exceed the bound (module docs).
+AXES = st.sampled_from([0.0, math.pi / 2])
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), h=st.integers(5, 16), w=st.integers(5, 16),
+       camera=st.booleans(), aniso=st.floats(1.0, 3.0), angle=AXES)
+def test_thin_floor_in_floor_units_is_within_the_bound(seed, h, w, camera, aniso, angle):
+    """Masks full of single-pixel corridors and necks, under a random camera or an affine
+    stretch up to anisotropy 3 along an image axis: within the floor-units bound of the
+    any-angle reference, never below it, finite exactly on the goal's component."""
+    rng = np.random.default_rng(seed)
+    mask = thin_floor_mask(rng, h, w)
+    hm = camera_homography(rng, h, w) if camera else stretch(aniso, angle)
+    goal = pick_goal(rng, mask != 0)
+    if goal is None:
+        return
+    got = geodesic_distance(mask, goal, floor_homography=hm)
+    np.testing.assert_array_equal(np.isfinite(got), goal_component(mask != 0, goal))
+    check_against_reference(got, any_angle(mask != 0, goal, apply_h(hm, h, w)), FLOOR_UNITS)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), h=st.integers(6, 16), w=st.integers(6, 16),
+       camera=st.booleans(), aniso=st.floats(1.0, 3.0), angle=AXES)
+def test_a_single_pixel_neck_in_open_floor(seed, h, w, camera, aniso, angle):
+    """Open floor cut in two by a straight wall one or two pixels thick with a single-pixel
+    hole (a neck): the way through it is within the floor-units bound of the reference."""
+    rng = np.random.default_rng(seed)
+    m = np.ones((h, w), np.uint8)
+    vertical = bool(rng.integers(2))
+    n, length = (w, h) if vertical else (h, w)
+    at, thick_ = int(rng.integers(2, n - 3)), int(rng.integers(1, 3))
+    hole = int(rng.integers(0, length))
+    for k in range(thick_):
+        if vertical:
+            m[:, at + k] = 0
+            m[hole, at + k] = 1
+        else:
+            m[at + k, :] = 0
+            m[at + k, hole] = 1
+    hm = camera_homography(rng, h, w) if camera else stretch(aniso, angle)
+    goal = (0, int(rng.integers(h))) if vertical else (int(rng.integers(w)), 0)
+    got = geodesic_distance(m, goal, floor_homography=hm)
+    np.testing.assert_array_equal(np.isfinite(got), m != 0)  # the far side, through the neck
+    check_against_reference(got, any_angle(m != 0, goal, apply_h(hm, h, w)), FLOOR_UNITS)
 
 
 def test_floor_units_scale_with_a_similarity():

@@ -134,8 +134,13 @@ def geodesic_distance(
     above (2.75 % on open floor, 4.77 % in single-pixel corridors). In floor units the moves are
     refined for the homography's anisotropy (up to 8 pixels long): 2.75 % on open floor for
     anisotropy (Jacobian singular-value ratio) up to about 4, within 6.1 % where the passable
-    floor is at least 2 pixels thick (tested up to anisotropy 3), but up to 10 / 17 / 34 % in
-    single-pixel corridors at anisotropy 1.5 / 2 / 3.
+    floor is at least 2 pixels thick (tested up to anisotropy 3). Thin pixels (in no 2 x 2 block
+    of passable ones: single-pixel corridors and necks) also move straight to every thin pixel
+    within 40 pixels in sight, so thin floor is within 8 % for anisotropy up to 3 (measured:
+    single-pixel corridors in every direction up to 40 pixels 1.0 / 1.8 / 3.9 % at anisotropy
+    1.5 / 2 / 3; random thin masks under cameras 5.3 %). Not covered: a stretch along an oblique
+    image direction can make a short path squeezed between two obstacle corners up to ~13 %
+    long, on thick or thin floor.
 
     Releases the GIL. Bad input raises :class:`select2plan.errors.InputError` (a ValueError)
     naming the argument: an empty, all-zero or non-2-D mask; a goal off the image, not on the
