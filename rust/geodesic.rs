@@ -67,18 +67,20 @@
 //! masks of 5-16 pixels in 1000 under such a stretch); thin moves do not change that.
 //! Work: one scan of a precomputed tree of the rays within the radius ([`ray_tree`]) per thin
 //! pixel, skipping a ray's rest at its first blocked or open pixel, so a corridor costs about
-//! its visible length and open floor nothing; masks with no thin pixel (and pixel units) build
-//! no extra moves and give the same result as before.
+//! its visible length and open floor nothing; moves the graph has at the same cost (stencil
+//! moves, collinear multiples) are not stored. Masks with no thin pixel (and pixel units)
+//! build no extra moves and give the same result as before.
 //!
 //! **Solver.** The distances are the fixed point of `d(u) = min over moves (d(v) + cost)`,
 //! reached by Gauss-Seidel sweeps over the rows (see [`sweeps`]), which read memory in order
 //! and vectorise; a scene settles in a few sweeps. A maze that needs more than [`MAX_SWEEPS`]
 //! falls back to Dijkstra on the same graph ([`dijkstra`]: a ring of unit buckets in pixels, a
 //! radix heap in floor units). Both are exact on the graph and agree (a test). A row with thin
-//! pixels' moves is recomputed, in either direction, when any row those moves reach changed. In floor units a
-//! pixel's pull starts from its own distance and, with AVX2, takes a move's square root only
-//! where the squared cost shows that the move may be shorter ([`pull_floor_avx2`]), so settled
-//! rows cost no square roots; the along-row passes scan for the first pixel they change. Every
+//! pixels' moves is recomputed, in either direction, when any row those moves reach changed.
+//! In floor units a pixel's pull starts from its own distance and, with AVX2, takes a move's
+//! square root only where the squared cost shows that the move may be shorter
+//! ([`pull_floor_avx2`]), so settled rows cost no square roots; the along-row passes scan for
+//! the first pixel they change. Every
 //! shortcut computes the same float operations as the plain loops (tests compare bit for bit),
 //! so the result is the same on every path and machine.
 
