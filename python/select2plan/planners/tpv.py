@@ -335,8 +335,9 @@ class GeometricPlanner:
             if thin is not None:
                 c_body = sample_field(thin, pts)
                 if np.isfinite(c_body[0]):
+                    own = cost[0]
                     cost = np.where(c_body < c_body[0], cost, np.inf)
-                    cost[0] = sample_field(field, pts[:1])[0]
+                    cost[0] = own
         return best_chain(adj, cost), True, via
 
 
