@@ -432,7 +432,8 @@ def test_fallback_plans_from_behind_furniture_with_the_camera_model():
     f, sc = _seeded_pair(11, 0)
     goal = (f.goal.floor_x, f.goal.floor_y)
     old = run_closed_loop(sc, f.robot.floor, goal,
-                          GeometricPlanner(keypoints=f.keypoint_params, furniture_band=None),
+                          GeometricPlanner(keypoints=f.keypoint_params, furniture_band=None,
+                                           bent_start=False),  # (the bent edge rescues it too)
                           params=f.keypoint_params, keep_frames=False)
     new = run_closed_loop(sc, f.robot.floor, goal, GeometricPlanner(keypoints=f.keypoint_params),
                           params=f.keypoint_params, keep_frames=False)
@@ -470,7 +471,8 @@ def test_fallback_takes_a_longer_straight_edge_where_the_rings_are_sparse():
     f, sc = _seeded_pair(26, 1)
     goal = (f.goal.floor_x, f.goal.floor_y)
     old = run_closed_loop(sc, f.robot.floor, goal,
-                          GeometricPlanner(keypoints=f.keypoint_params, far_neighbour=None),
+                          GeometricPlanner(keypoints=f.keypoint_params, far_neighbour=None,
+                                           bent_start=False),  # (the bent edge rescues it too)
                           params=f.keypoint_params, keep_frames=False)
     assert not old.reached and not old.plans
     assert old.stop_reason == "the planner returned no labels"
