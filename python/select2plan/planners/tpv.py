@@ -133,9 +133,10 @@ class GeometricPlanner:
     passage the ring-by-ring edges cannot follow where the keypoints are sparse: the far side
     of a perspective image; same clearance tests; None: no second radius). Where still none
     does, with ``bent_start`` the robot's first edge may bend: to a keypoint its straight edge
-    cannot reach, along the shortest way over the shown floor that keeps the clearance of its
-    straight edges, pulled straight between corners (the plan's ``via_px``; a way out of a gap
-    between furniture that the keypoints do not sample). The chain search is the one the
+    cannot reach, along the shortest way over the shown floor that keeps the larger of its
+    straight edges' clearance and the body + :data:`BENT_MARGIN_M`, pulled straight between
+    corners (the plan's ``via_px``; a way out of a gap between furniture that the keypoints do
+    not sample). The chain search is the one the
     synthetic ground truth uses (:func:`select2plan.keypoints.best_chain`).
 
     The mask counts floor hidden behind furniture (occlusion shadows) as obstacle. With the
