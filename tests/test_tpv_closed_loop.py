@@ -556,8 +556,8 @@ def test_fallback_bends_its_first_edge_out_of_a_gap_the_keypoints_miss():
     plan = pl.plan(inp, keypoints=f.keypoints)
     assert plan.ok and len(plan.via_px) == len(plan.labels) and len(plan.via_px[0])
     assert all(not len(v) for v in plan.via_px[1:])
-    pts, is_label = plan.waypoints_px()
-    assert is_label.sum() == len(plan.labels) and not is_label[0]
+    pts = plan.waypoints_px()
+    assert len(pts) == len(plan.via_px[0]) + len(plan.labels)
     np.testing.assert_allclose(plan.pixel_path[1:], pts, atol=1e-3)
     # every segment of the bent edge keeps the robot's body + margin beyond its own disc
     H = inp.floor_homography
@@ -581,22 +581,22 @@ def test_plan_waypoints_put_via_points_before_their_label():
     """``Plan.waypoints_px``: each label's via points, then the label; re-planning counts
     labels, not via points; a via list that does not match the labels is refused."""
     from select2plan.keypoints import KeypointParams
-    from select2plan.planners.base import Plan, points_before_replan
+    from select2plan.planners.base import Plan
 
     kp = KeypointParams.default(320, 240).compute(np.ones((240, 320), bool), (160.0, 120.0))
     a, b = (int(v) for v in kp.labels[:2])
     via = [np.array([[150.0, 110.0], [140.0, 100.0]]), np.zeros((0, 2))]
     plan = Plan(labels=[a, b], pixel_path=kp.path([a, b]), dangerous=[], explanation="",
                 planner="t", keypoints=kp, via_px=via)
-    pts, is_label = plan.waypoints_px()
-    np.testing.assert_allclose(pts, [[150, 110], [140, 100], kp.point(a), kp.point(b)])
-    assert is_label.tolist() == [False, False, True, True]
-    assert points_before_replan(is_label, 1, 4) == 3
-    assert points_before_replan(is_label, 2, 5) == 4
-    assert points_before_replan(is_label, 3, 5) == 5  # fewer labels: all, goal included
+    np.testing.assert_allclose(plan.waypoints_px(),
+                               [[150, 110], [140, 100], kp.point(a), kp.point(b)])
+    assert plan.points_before_replan(1, 4) == 3
+    assert plan.points_before_replan(2, 5) == 4
+    assert plan.points_before_replan(3, 5) == 5  # fewer labels: all, goal included
     straight = Plan(labels=[a, b], pixel_path=kp.path([a, b]), dangerous=[], explanation="",
                     planner="t", keypoints=kp)
-    np.testing.assert_allclose(straight.waypoints_px()[0], kp.path([a, b], include_robot=False))
+    np.testing.assert_allclose(straight.waypoints_px(), kp.path([a, b], include_robot=False))
+    assert straight.points_before_replan(1, 2) == 1
     assert "via_px" in straight.to_json()
     with pytest.raises(ValueError, match="via_px has 1 entries for 2 labels"):
         Plan(labels=[a, b], pixel_path=kp.path([a, b]), dangerous=[], explanation="",

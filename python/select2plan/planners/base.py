@@ -76,26 +76,36 @@ class Plan:
         """True when the planner gave labels and no error."""
         return self.error is None and bool(self.labels)
 
-    def waypoints_px(self) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.bool_]]:
+    def waypoints_px(self) -> npt.NDArray[np.float64]:
         """The pixel points to drive through, robot excluded (float64 [n, 2]): each label's
-        via points (:attr:`via_px`), then the label's keypoint; and which of them are labels.
-        What the closed loop and the ROS node track."""
+        via points (:attr:`via_px`), then the label's keypoint. What the closed loop and the
+        ROS node track."""
+        self._check_via()
+        pts: list[npt.NDArray[np.float64]] = []
+        for i, lab in enumerate(self.labels):
+            if self.via_px:
+                pts.extend(np.asarray(self.via_px[i], dtype=np.float64).reshape(-1, 2))
+            pts.append(np.asarray(self.keypoints.point(int(lab)), dtype=np.float64))
+        return np.asarray(pts, dtype=np.float64).reshape(-1, 2)
+
+    def points_before_replan(self, replan_after: int, total: int) -> int:
+        """How many points of the drive path (:meth:`waypoints_px`, then maybe the goal) to
+        reach before re-planning: up to and including the ``replan_after``-th label (its via
+        points count), or all ``total`` when the plan has fewer labels."""
+        self._check_via()
+        if len(self.labels) < replan_after:
+            return total
+        return replan_after + sum(len(np.asarray(v).reshape(-1, 2))
+                                  for v in self.via_px[:replan_after])
+
+    def _check_via(self) -> None:
+        """ValueError unless :attr:`via_px` is empty or one finite [m, 2] array per label."""
         if self.via_px and len(self.via_px) != len(self.labels):
             raise ValueError(f"plan: via_px has {len(self.via_px)} entries for "
                              f"{len(self.labels)} labels")
-        pts: list[npt.NDArray[np.float64]] = []
-        is_label: list[bool] = []
-        for i, lab in enumerate(self.labels):
-            if self.via_px:
-                via = np.asarray(self.via_px[i], dtype=np.float64).reshape(-1, 2)
-                if not np.isfinite(via).all():
-                    raise ValueError(f"plan: via_px[{i}] is not finite")
-                pts.extend(via)
-                is_label.extend([False] * len(via))
-            pts.append(np.asarray(self.keypoints.point(int(lab)), dtype=np.float64))
-            is_label.append(True)
-        return (np.asarray(pts, dtype=np.float64).reshape(-1, 2),
-                np.asarray(is_label, dtype=bool))
+        for i, v in enumerate(self.via_px):
+            if not np.isfinite(np.asarray(v, dtype=np.float64)).all():
+                raise ValueError(f"plan: via_px[{i}] is not finite")
 
     def to_json(self) -> dict[str, Any]:
         """The plan as JSON (labels, path, dangers, explanation, cost, retrieval, error)."""
@@ -106,16 +116,6 @@ class Plan:
                 "retrieved": self.retrieved, "error": self.error, "request": self.request,
                 "via_px": [np.round(np.asarray(v, np.float64), 2).tolist() for v in self.via_px],
                 "timings": {k: round(v, 5) for k, v in self.timings.items()}}
-
-
-def points_before_replan(is_label: npt.NDArray[np.bool_], replan_after: int, total: int) -> int:
-    """How many points of a drive path (:meth:`Plan.waypoints_px`, then maybe the goal) to
-    reach before re-planning: up to and including the ``replan_after``-th label (its via points
-    count), or all ``total`` when the plan has fewer labels."""
-    at = np.flatnonzero(is_label)
-    if len(at) >= replan_after:
-        return int(at[replan_after - 1]) + 1
-    return total
 
 
 @dataclass

@@ -466,7 +466,7 @@ def _disc(shape: tuple[int, ...], center: npt.NDArray[np.float64], radius: float
     if H is None:
         d = np.hypot(*(xy - center).T)
     else:
-        d = np.hypot(*(_to_floor(H, xy) - _to_floor(H, center[None])[0]).T)
+        d = np.hypot(*(_to_floor(H, xy) - cf).T)
     out[r0:r1, c0:c1] = (d <= radius).reshape(r1 - r0, c1 - c0)
     return out
 

@@ -41,7 +41,7 @@ from select2plan.errors import InputError
 from select2plan.keypoints import KeypointParams
 from select2plan.perception.calibration import Calibration
 from select2plan.perception.track import RobotTrack
-from select2plan.planners.base import Plan, TPVInput, TPVPlannerProtocol, points_before_replan
+from select2plan.planners.base import Plan, TPVInput, TPVPlannerProtocol
 
 STATES = ("idle", "bootstrapping", "planning", "tracking", "reached", "failed")
 
@@ -696,7 +696,7 @@ class TPVController:
         elif not plan.ok:
             return plan, None, None, f"plan: {plan.error or 'no labels'}"
         else:
-            wp_img = plan.waypoints_px()[0]
+            wp_img = plan.waypoints_px()
         last = wp_img[-1] if len(wp_img) else np.asarray(inp.robot_xy, dtype=np.float64)
         if self._near_goal(last, inp.goal):
             wp_img = np.vstack([wp_img, np.asarray(inp.goal[:2], dtype=np.float64)[None]])
@@ -744,8 +744,8 @@ class TPVController:
         self._plan_error = self._failed_at = None
         self._labels = tuple(plan.labels) if plan is not None else ()
         self._tracker = PathTracker(wp_floor, **self.settings.gains)
-        is_label = plan.waypoints_px()[1] if plan is not None else np.zeros(0, bool)
-        self._need = points_before_replan(is_label, self.settings.replan_after, len(wp_floor))
+        self._need = (plan.points_before_replan(self.settings.replan_after, len(wp_floor))
+                      if plan is not None else len(wp_floor))
 
     @property
     def planning(self) -> bool:

@@ -26,7 +26,7 @@ from select2plan.envs.tpv.frame import TPVFrame
 from select2plan.envs.tpv.scene import TPVScene
 from select2plan.envs.tpv.state import FloorPose
 from select2plan.keypoints import KeypointParams
-from select2plan.planners.base import TPVInput, TPVPlannerProtocol, points_before_replan
+from select2plan.planners.base import TPVInput, TPVPlannerProtocol
 from select2plan.planners.oracles.tpv import OracleTPVPlanner
 
 
@@ -257,7 +257,7 @@ def run_closed_loop(
         plan = planner.plan(frame_input(frame), keypoints=frame.keypoints)
         labels = tuple(int(v) for v in plan.labels)
         frame.keypoints.validate_labels(labels)
-        wp_img, is_label = plan.waypoints_px()
+        wp_img = plan.waypoints_px()
         wp_floor = scene.to_floor(wp_img)
         finish = _finish_on_goal(scene, frame, labels, wp_img, wp_floor, goal)
         if finish:
@@ -272,7 +272,7 @@ def run_closed_loop(
                                   waypoints_floor=wp_floor, waypoints_image=wp_img,
                                   frame=frame if keep_frames else None, goal_appended=finish))
         tr = PathTracker(wp_floor, **(tracker or {}))
-        need = points_before_replan(is_label, replan_after, len(wp_floor))
+        need = plan.points_before_replan(replan_after, len(wp_floor))
         while step < max_steps:
             v, w = tr.step(*(body.pose if eye is None else eye.pose), dt)
             if tr.done or tr.waypoints_reached >= need or at_goal():
