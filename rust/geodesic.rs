@@ -75,14 +75,19 @@
 //! reached by Gauss-Seidel sweeps over the rows (see [`sweeps`]), which read memory in order
 //! and vectorise; a scene settles in a few sweeps. A maze that needs more than [`MAX_SWEEPS`]
 //! falls back to Dijkstra on the same graph ([`dijkstra`]: a ring of unit buckets in pixels, a
-//! radix heap in floor units). Both are exact on the graph and agree (a test). A row with thin
-//! pixels' moves is recomputed, in either direction, when any row those moves reach changed.
-//! In floor units a pixel's pull starts from its own distance and, with AVX2, takes a move's
-//! square root only where the squared cost shows that the move may be shorter
-//! ([`pull_floor_avx2`]), so settled rows cost no square roots; the along-row passes scan for
-//! the first pixel they change. Every
-//! shortcut computes the same float operations as the plain loops (tests compare bit for bit),
-//! so the result is the same on every path and machine.
+//! radix heap in floor units). Both are exact on the graph and agree (a test). A sweep pulls
+//! only the columns of a row that may change: each row keeps, per direction, the span of
+//! columns whose moves reach a pixel that got shorter since ([`mark_sources`]; a row with thin
+//! pixels' moves is marked when any row those moves reach changed), and the sweeps stop when
+//! no span is left. In floor units every row has, per move, a bit mask of the columns that may
+//! take it ([`MoveBits`], built once: passable and no corner cut), so every pixel, near
+//! obstacles too, is pulled in vector lanes (16 with AVX-512, 8 with AVX2) with the mask as
+//! the lane mask; a pull starts from the pixel's own distance, tries first the move that points
+//! at the goal ([`first_moves`]), and takes a move's square root only where the squared cost
+//! shows that the move may be shorter ([`pull_floor_avx512`], [`pull_floor_avx2`]), so settled
+//! pixels cost no square roots; the along-row passes scan for the first pixel they change.
+//! Every shortcut computes the same float operations as the plain loops (tests compare every
+//! path bit for bit), so the result is the same on every path and machine.
 
 use crate::edt::Mask;
 use crate::error::{CoreError, Result};
@@ -111,6 +116,10 @@ pub struct GeodesicParams {
 
 /// One move of the stencil, with what it needs on the padded grid.
 struct Move {
+    /// Position in the graph's moves.
+    k: usize,
+    /// Columns right (negative: left).
+    dx: i32,
     /// Rows down (negative: up).
     dy: i32,
     /// Not one of the moves an interior pixel uses.
@@ -129,6 +138,8 @@ fn build_moves(dirs: &[(i32, i32)], short: usize, wp: usize) -> Vec<Move> {
     dirs.iter()
         .enumerate()
         .map(|(k, &(dx, dy))| Move {
+            k,
+            dx,
             dy,
             long: k >= short,
             off: dy as isize * wp as isize + dx as isize,
@@ -337,6 +348,9 @@ pub fn geodesic_distance(mask: &Mask<'_>, params: &GeodesicParams) -> Result<Vec
     let extra = coords
         .as_ref()
         .and_then(|(xs, ys)| thin_moves(&passable, &interior, hp, wp, pad, xs, ys, &dirs));
+    let move_bits = coords
+        .is_some()
+        .then(|| MoveBits::build(&passable, &interior, h, w, pad, &moves));
     let graph = Graph {
         h,
         w,
@@ -348,9 +362,12 @@ pub fn geodesic_distance(mask: &Mask<'_>, params: &GeodesicParams) -> Result<Vec
         moves,
         coords,
         extra,
+        move_bits,
     };
     let goal = (gr + pad) * wp + gc + pad;
-    let dist = sweeps(&graph, goal).unwrap_or_else(|| dijkstra(&graph, goal));
+    // On one of rayon's threads, so that the many small joins of the sweeps (a few per row)
+    // are cheap work-stealing joins, not a sleep and wake-up of the calling thread each.
+    let dist = rayon::scope(|_| sweeps(&graph, goal)).unwrap_or_else(|| dijkstra(&graph, goal));
     let mut out = vec![0f32; h * w];
     out.par_chunks_mut(w).enumerate().for_each(|(r, row)| {
         let src = (r + pad) * wp + pad;
@@ -505,6 +522,114 @@ fn interior_flags(passable: &[u8], hp: usize, wp: usize, radius: usize) -> Vec<u
             }
         });
     interior
+}
+
+/// Sets bit `c` of `out` (ORed in; `out` holds at least `bytes.len() / 64` words) where
+/// `bytes[c]` is non-zero.
+fn pack_nonzero(bytes: &[u8], out: &mut [u64]) {
+    let mut chunks = bytes.chunks_exact(16);
+    let mut c = 0;
+    for ch in &mut chunks {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: SSE2 is part of x86_64; the load reads the 16 bytes of `ch`.
+        let m = unsafe {
+            use std::arch::x86_64::*;
+            let v = _mm_loadu_si128(ch.as_ptr() as *const __m128i);
+            !(_mm_movemask_epi8(_mm_cmpeq_epi8(v, _mm_setzero_si128())) as u32) & 0xffff
+        } as u64;
+        #[cfg(not(target_arch = "x86_64"))]
+        let m = ch
+            .iter()
+            .enumerate()
+            .fold(0u64, |a, (k, &v)| a | u64::from(v != 0) << k);
+        out[c >> 6] |= m << (c & 63);
+        c += 16;
+    }
+    for &v in chunks.remainder() {
+        out[c >> 6] |= u64::from(v != 0) << (c & 63);
+        c += 1;
+    }
+}
+
+/// Floor units: for every row and move, the columns whose pixel may take the move (it is
+/// passable and every pixel the move's segment meets is passable: [`Graph::allowed`]), as bits,
+/// so that the pull treats every pixel alike and near obstacles needs no check per move. Row
+/// `r`'s mask of move `k` is `bits[(r * moves + k) * words..][..words]`, with `words` = one
+/// more than the row's (a zero word, for [`bits_at`]).
+struct MoveBits {
+    words: usize,
+    moves: usize,
+    bits: Vec<u64>,
+}
+
+impl MoveBits {
+    fn build(
+        g_passable: &[u8],
+        interior: &[u8],
+        h: usize,
+        w: usize,
+        pad: usize,
+        moves: &[Move],
+    ) -> MoveBits {
+        let wp = w + 2 * pad;
+        // The passable pixels of every padded row as bits of its padded columns.
+        let pw = wp.div_ceil(64) + 1;
+        let mut pbits = vec![0u64; (h + 2 * pad) * pw];
+        pbits
+            .par_chunks_mut(pw)
+            .zip(g_passable.par_chunks(wp))
+            .for_each(|(out, row)| pack_nonzero(row, out));
+        let words = w.div_ceil(64) + 1;
+        let segs: Vec<Vec<(i32, i32)>> = moves.iter().map(|m| segment_pixels(m.dx, m.dy)).collect();
+        let nm = moves.len();
+        let mut bits = vec![0u64; h * nm * words];
+        bits.par_chunks_mut(nm * words)
+            .enumerate()
+            .for_each(|(r, out)| {
+                let rp = r + pad;
+                let prow = |j: i32| &pbits[(rp as isize + j as isize) as usize * pw..][..pw];
+                let mut ibits = vec![0u64; words];
+                pack_nonzero(&interior[rp * wp + pad..rp * wp + pad + w], &mut ibits);
+                let own = prow(0);
+                for wi in 0..w.div_ceil(64) {
+                    let c0 = wi * 64;
+                    let valid = if c0 + 64 <= w {
+                        !0u64
+                    } else {
+                        (1u64 << (w - c0)) - 1
+                    };
+                    // Interior pixels take every move (all pixels within the padding are passable).
+                    let int_bits = ibits[wi];
+                    let p0 = bits_at(own, c0 + pad) & valid;
+                    if int_bits == p0 {
+                        for k in 0..nm {
+                            out[k * words + wi] = p0;
+                        }
+                        continue;
+                    }
+                    for (k, seg) in segs.iter().enumerate() {
+                        let mut ok = p0;
+                        for &(i, j) in seg {
+                            ok &= bits_at(prow(j), (c0 + pad).wrapping_add_signed(i as isize));
+                            if ok & !int_bits == 0 {
+                                break;
+                            }
+                        }
+                        out[k * words + wi] = ok | int_bits;
+                    }
+                }
+            });
+        MoveBits {
+            words,
+            moves: nm,
+            bits,
+        }
+    }
+
+    /// Row `r`'s column mask of move `k`.
+    fn of(&self, r: usize, k: usize) -> &[u64] {
+        &self.bits[(r * self.moves + k) * self.words..][..self.words]
+    }
 }
 
 /// Floor points of every floor pixel's centre on a grid padded by `pad` pixels (row-major
@@ -983,6 +1108,8 @@ struct Graph {
     coords: Option<(Vec<f32>, Vec<f32>)>,
     /// Floor units: the extra moves of thin pixels.
     extra: Option<Extra>,
+    /// Floor units: which pixels may take which move.
+    move_bits: Option<MoveBits>,
 }
 
 impl Graph {
@@ -1025,24 +1152,101 @@ impl Graph {
 /// Sweeps (both directions) after which the solver gives up on sweeping and runs Dijkstra.
 const MAX_SWEEPS: u32 = 48;
 
+/// Half-open column interval `lo..hi` of a row (empty when `lo >= hi`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Span {
+    lo: usize,
+    hi: usize,
+}
+
+impl Span {
+    const EMPTY: Span = Span {
+        lo: usize::MAX,
+        hi: 0,
+    };
+
+    fn is_empty(self) -> bool {
+        self.lo >= self.hi
+    }
+
+    /// The smallest interval holding both.
+    fn union(self, o: Span) -> Span {
+        Span {
+            lo: self.lo.min(o.lo),
+            hi: self.hi.max(o.hi),
+        }
+    }
+
+    /// Widened by `by` columns on each side, clipped to `0..w`.
+    fn widen(self, by: usize, w: usize) -> Span {
+        Span {
+            lo: self.lo.saturating_sub(by),
+            hi: self.hi.saturating_add(by).min(w),
+        }
+    }
+
+    /// Columns `a..=b` added.
+    fn with(self, a: usize, b: usize) -> Span {
+        self.union(Span { lo: a, hi: b + 1 })
+    }
+}
+
+/// Rows whose pixels may have a move (or a thin pixel's extra move) to a pixel of row `s`
+/// whose distance fell, in the columns `changed`: their pending columns (`dirty`, one vector
+/// per sweep direction) gain every column such a move can start from. A stencil move spans at
+/// most `pad` columns and rows; a thin pixel's at most [`THIN_RADIUS`].
+fn mark_sources(g: &Graph, dirty: &mut [Vec<Span>; 2], s: usize, changed: Span) {
+    let (rows, pad, w) = (g.h, g.pad, g.w);
+    let near = changed.widen(pad, w);
+    // Rows below pull from row s in the down sweeps (their moves go up), rows above in the
+    // up sweeps.
+    for span in &mut dirty[0][s + 1..(s + pad + 1).min(rows)] {
+        *span = span.union(near);
+    }
+    for span in &mut dirty[1][s.saturating_sub(pad)..s] {
+        *span = span.union(near);
+    }
+    if let Some(x) = &g.extra {
+        let far = changed.widen(THIN_RADIUS as usize, w);
+        let t = THIN_RADIUS as usize;
+        let (down, up) = dirty.split_at_mut(1);
+        let rs = s.saturating_sub(t)..(s + t + 1).min(rows);
+        for (r, (d0, d1)) in rs
+            .clone()
+            .zip(down[0][rs.clone()].iter_mut().zip(&mut up[0][rs]))
+        {
+            let (a, b) = x.reach[r];
+            if x.row_nodes[r] < x.row_nodes[r + 1] && a as usize <= s && s <= b as usize {
+                *d0 = d0.union(far);
+                *d1 = d1.union(far);
+            }
+        }
+    }
+}
+
 /// The shortest-path distances as the fixed point of `d(u) = min over moves (d(v) + cost)`,
 /// reached by Gauss-Seidel sweeps: rows top to bottom pulling from the rows above, then bottom
 /// to top pulling from the rows below, each row also relaxed along itself both ways. Any path
 /// whose direction turns from down to up k times is exact after k + 1 sweeps, so a scene settles
-/// in a few; a row is recomputed only when a row it pulls from changed since it was last
-/// computed, and the sweeps stop when one in each direction changes nothing (then every move's
-/// inequality holds: the result is the exact shortest path, as Dijkstra's). Interior pixels
-/// pull row-vectorised. `None` when [`MAX_SWEEPS`] were not enough (a maze).
+/// in a few. Only what may change is recomputed: each row keeps, per direction, the columns
+/// whose moves reach a pixel that got shorter since they were last pulled ([`mark_sources`]),
+/// and a sweep pulls those columns only (the along-row passes follow a change as far as it
+/// goes). The sweeps stop when no row has such columns left: then every move's inequality
+/// holds, and the result is the exact shortest path, as Dijkstra's. It does not depend on the
+/// order of the updates (the greatest fixed point below the start, float addition being
+/// monotone), so it is the same, bit for bit, as recomputing every row. Interior pixels pull
+/// row-vectorised. `None` when [`MAX_SWEEPS`] were not enough (a maze).
 fn sweeps(g: &Graph, goal: usize) -> Option<Vec<f32>> {
     let (w, pad) = (g.w, g.pad);
     let mut d = vec![f32::INFINITY; g.passable.len()];
     d[goal] = 0.0;
     let rows = g.h;
-    // Epoch (sweep number, from 1) of each row's last change and of its last computation in
-    // each direction.
-    let mut changed = vec![0u32; rows];
-    let mut done = [vec![0u32; rows], vec![0u32; rows]];
-    changed[goal / g.wp - pad] = 1;
+    let mut dirty = [vec![Span::EMPTY; rows], vec![Span::EMPTY; rows]];
+    let (gr, gc) = (goal / g.wp - pad, goal % g.wp - pad);
+    // The goal's row runs its along-row passes; the rows around pull from the goal.
+    let at_goal = Span::EMPTY.with(gc, gc);
+    dirty[0][gr] = at_goal;
+    mark_sources(g, &mut dirty, gr, at_goal);
     let split = |up: bool| -> (Vec<&Move>, Vec<&Move>) {
         let pick = |m: &&Move| if up { m.dy > 0 } else { m.dy < 0 };
         (
@@ -1054,45 +1258,40 @@ fn sweeps(g: &Graph, goal: usize) -> Option<Vec<f32>> {
     let (inner_up, all_up) = split(true);
     let mut best = vec![0f32; w];
     let mut hcost = vec![1f32; w + 1];
-    let mut quiet = 0;
-    for epoch in 2..2 + MAX_SWEEPS {
+    for epoch in 0..MAX_SWEEPS {
         let up = epoch % 2 == 1;
         let (inner, all) = if up {
             (&inner_up, &all_up)
         } else {
             (&inner_down, &all_down)
         };
-        let mut any = false;
+        let dir = usize::from(up);
         let order: Box<dyn Iterator<Item = usize>> = if up {
             Box::new((0..rows).rev())
         } else {
             Box::new(0..rows)
         };
         for r in order {
-            // Rows this one pulls from (pad rows on the sweep's side) and itself.
-            let (mut lo, mut hi) = if up {
-                (r, (r + pad).min(rows - 1))
-            } else {
-                (r.saturating_sub(pad), r)
-            };
-            // Extra moves pull from rows on both sides, in both directions.
-            if let Some(x) = &g.extra {
-                let (a, b) = x.reach[r];
-                lo = lo.min(a as usize);
-                hi = hi.max(b as usize);
-            }
-            let last = done[usize::from(up)][r];
-            if changed[lo..=hi].iter().all(|&e| e <= last) {
+            let span = std::mem::replace(&mut dirty[dir][r], Span::EMPTY);
+            if span.is_empty() {
                 continue;
             }
-            done[usize::from(up)][r] = epoch;
-            if relax_row(g, &mut d, r, inner, all, &mut best, &mut hcost) {
-                changed[r] = epoch;
-                any = true;
+            let changed = relax_row(
+                g,
+                &mut d,
+                r,
+                span,
+                (gr, gc),
+                inner,
+                all,
+                &mut best,
+                &mut hcost,
+            );
+            if !changed.is_empty() {
+                mark_sources(g, &mut dirty, r, changed);
             }
         }
-        quiet = if any { 0 } else { quiet + 1 };
-        if quiet == 2 {
+        if dirty.iter().all(|v| v.iter().all(|s| s.is_empty())) {
             return Some(d);
         }
     }
@@ -1106,64 +1305,119 @@ const SLACK: f32 = 1.0 + 1.0 / 262_144.0;
 /// Columns below which [`pull_floor_par`] does not split a row.
 const PAR_COLUMNS: usize = 512;
 
-/// [`pull_floor`] with the row split in halves (multiples of 8 columns) run on rayon's threads:
-/// the pull reads other rows only, so the halves are independent.
+/// The 64 bits of a row's column mask from column `c` on (bit i: column c + i); `m` holds one
+/// word past the row's last column.
+#[inline(always)]
+fn bits_at(m: &[u64], c: usize) -> u64 {
+    let (k, sh) = (c >> 6, c & 63);
+    if sh == 0 {
+        m[k]
+    } else {
+        (m[k] >> sh) | (m[k + 1] << (64 - sh))
+    }
+}
+
+/// One move of a pull: the index offset of its destination and the columns of the row that
+/// may take it (bits, see [`bits_at`]).
+#[derive(Clone, Copy)]
+struct Pull<'a> {
+    off: isize,
+    allowed: &'a [u64],
+}
+
+/// [`pull_floor`] with the row split in halves (multiples of 16 columns) run on rayon's
+/// threads: the pull reads other rows only, so the halves are independent.
+#[allow(clippy::too_many_arguments)]
 fn pull_floor_par(
     best: &mut [f32],
     d: &[f32],
     xs: &[f32],
     ys: &[f32],
     base: usize,
-    offs: &[isize],
+    col: usize,
+    pulls: &[Pull<'_>],
+    first: &[u8],
 ) {
     let n = best.len();
     if n < PAR_COLUMNS || rayon::current_num_threads() < 2 {
-        return pull_floor(best, d, xs, ys, base, offs);
+        return pull_floor(best, d, xs, ys, base, col, pulls, first);
     }
-    let mid = n / 16 * 8;
+    let mid = n / 32 * 16;
     let (b0, b1) = best.split_at_mut(mid);
     rayon::join(
-        || pull_floor_par(b0, d, xs, ys, base, offs),
-        || pull_floor_par(b1, d, xs, ys, base + mid, offs),
+        || pull_floor_par(b0, d, xs, ys, base, col, pulls, first),
+        || pull_floor_par(b1, d, xs, ys, base + mid, col + mid, pulls, first),
     );
 }
 
-/// For every move offset `o` of `offs` and column `i`: `best[i] = min(best[i], d[v] + |p(v) -
-/// p(u)|)` with `u = base + i`, `v = u + o` and `p` the floor point (`xs`, `ys`), exactly: the
-/// same float operations in every path, so the result does not depend on the path taken. With
-/// AVX2 the square roots (the bottleneck) are skipped in blocks where no lane can improve (see
-/// [`pull_floor_avx2`]).
-fn pull_floor(best: &mut [f32], d: &[f32], xs: &[f32], ys: &[f32], base: usize, offs: &[isize]) {
+/// For every move of `pulls` and column `i` where the move is allowed (bit `col + i` of its
+/// mask): `best[i] = min(best[i], d[v] + |p(v) - p(u)|)` with `u = base + i`, `v = u + off`
+/// and `p` the floor point (`xs`, `ys`), exactly: the same float operations in every path, so
+/// the result does not depend on the path taken. With AVX-512 or AVX2 the square roots (the
+/// bottleneck) are skipped in blocks where no lane can improve (see [`pull_floor_avx2`]); there
+/// the move `first[c / 64]` of `pulls` is tried first in the columns c of its 64 (any order
+/// gives the same minimum).
+#[allow(clippy::too_many_arguments)]
+fn pull_floor(
+    best: &mut [f32],
+    d: &[f32],
+    xs: &[f32],
+    ys: &[f32],
+    base: usize,
+    col: usize,
+    pulls: &[Pull<'_>],
+    first: &[u8],
+) {
     let n = best.len();
     let len = d.len().min(xs.len()).min(ys.len());
     assert!(base + n <= len);
-    for &o in offs {
-        let src = base.wrapping_add_signed(o);
+    for p in pulls {
+        let src = base.wrapping_add_signed(p.off);
         assert!(
             src <= len && src + n <= len,
-            "move offset {o} leaves the grid"
+            "move offset {} leaves the grid",
+            p.off
+        );
+        assert!(
+            p.allowed.len() * 64 >= col + n + 64,
+            "a move's column mask is too short"
         );
     }
+    assert!(n == 0 || (col + n - 1) >> 6 < first.len());
+    assert!(first.iter().all(|&f| (f as usize) < pulls.len().max(1)));
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: AVX2 is present (checked above); every row read is inside the arrays
-        // (asserted above).
-        unsafe { pull_floor_avx2(best, d, xs, ys, base, offs, len) };
-        return;
-    }
-    for &o in offs {
-        let v0 = base.wrapping_add_signed(o);
-        let (s, vx, vy) = (&d[v0..v0 + n], &xs[v0..v0 + n], &ys[v0..v0 + n]);
-        let (ux, uy) = (&xs[base..base + n], &ys[base..base + n]);
-        for i in 0..n {
-            let (ex, ey) = (vx[i] - ux[i], vy[i] - uy[i]);
-            let cand = s[i] + (ex * ex + ey * ey).sqrt();
-            best[i] = if cand < best[i] { cand } else { best[i] };
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: AVX-512F is present (checked above); every row read is inside the
+            // arrays and every mask word inside its mask (asserted above).
+            unsafe { pull_floor_avx512(best, d, xs, ys, base, col, pulls, first, len) };
+            return;
         }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: as above, with AVX2.
+            unsafe { pull_floor_avx2(best, d, xs, ys, base, col, pulls, first, len) };
+            return;
+        }
+    }
+    for i in 0..n {
+        pull_floor_lane(best, d, xs, ys, base + i, i, col + i, pulls);
     }
 }
 
-/// [`pull_floor`] at one column `i` (pixel `u`), every move computed.
+/// The `j`-th move tried when move `f` goes first: f, then the others in their order.
+#[inline(always)]
+fn order(j: usize, f: usize) -> usize {
+    if j == 0 {
+        f
+    } else if j <= f {
+        j - 1
+    } else {
+        j
+    }
+}
+
+/// [`pull_floor`] at one column `i` (pixel `u`, column `c`), every allowed move computed.
+#[allow(clippy::too_many_arguments)]
 #[inline]
 fn pull_floor_lane(
     best: &mut [f32],
@@ -1172,11 +1426,15 @@ fn pull_floor_lane(
     ys: &[f32],
     u: usize,
     i: usize,
-    offs: &[isize],
+    c: usize,
+    pulls: &[Pull<'_>],
 ) {
     let mut b = best[i];
-    for &o in offs {
-        let v = u.wrapping_add_signed(o);
+    for p in pulls {
+        if p.allowed[c >> 6] >> (c & 63) & 1 == 0 {
+            continue;
+        }
+        let v = u.wrapping_add_signed(p.off);
         let (ex, ey) = (xs[v] - xs[u], ys[v] - ys[u]);
         let cand = d[v] + (ex * ex + ey * ey).sqrt();
         b = if cand < b { cand } else { b };
@@ -1187,12 +1445,15 @@ fn pull_floor_lane(
 /// [`pull_floor`] in blocks of 8 columns kept in registers over the moves, the square root
 /// taken only where some lane may improve: `s + sqrt(q) < best` needs `t = best - s > 0` and
 /// `q <= t^2`; the test keeps a relative margin of 2^-18 ([`SLACK`]) over the rounding of
-/// `sqrt`, `t` and `t^2` (a few 2^-24), so it never rejects an improvement, and a block that
-/// passes is computed as in [`pull_floor_lane`]. A settled row rejects nearly every block.
+/// `sqrt`, `t` and `t^2` (a few 2^-24), so it never rejects an improvement, and a lane that
+/// takes the move computes it as in [`pull_floor_lane`]. A settled row rejects nearly every
+/// block; a move no lane of a block may take is not read.
 ///
 /// # Safety
-/// AVX2 must be available; `base + best.len()` and every `base + o + best.len()` must lie in
-/// `0..=len`, with `len` at most the length of `d`, `xs` and `ys`.
+/// AVX2 must be available; `base + best.len()` and every `base + off + best.len()` must lie in
+/// `0..=len`, with `len` at most the length of `d`, `xs` and `ys`, and every mask must hold
+/// the bits of columns `col..col + best.len() + 64`.
+#[allow(clippy::too_many_arguments)]
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn pull_floor_avx2(
@@ -1201,7 +1462,9 @@ unsafe fn pull_floor_avx2(
     xs: &[f32],
     ys: &[f32],
     base: usize,
-    offs: &[isize],
+    col: usize,
+    pulls: &[Pull<'_>],
+    first: &[u8],
     len: usize,
 ) {
     use std::arch::x86_64::*;
@@ -1209,6 +1472,7 @@ unsafe fn pull_floor_avx2(
     debug_assert!(base + n <= len && len <= d.len().min(xs.len()).min(ys.len()));
     let slack = _mm256_set1_ps(SLACK);
     let zero = _mm256_setzero_ps();
+    let lane_bit = _mm256_setr_epi32(1, 2, 4, 8, 16, 32, 64, 128);
     let (dp, xp, yp) = (d.as_ptr(), xs.as_ptr(), ys.as_ptr());
     let mut i = 0;
     while i + 8 <= n {
@@ -1218,8 +1482,18 @@ unsafe fn pull_floor_avx2(
             let mut b = _mm256_loadu_ps(best.as_ptr().add(i));
             let ux = _mm256_loadu_ps(xp.add(u));
             let uy = _mm256_loadu_ps(yp.add(u));
-            for &o in offs {
-                let v = u.wrapping_add_signed(o);
+            let f = first[(col + i) >> 6] as usize;
+            for j in 0..pulls.len() {
+                let p = &pulls[order(j, f)];
+                let bits = (bits_at(p.allowed, col + i) & 0xff) as i32;
+                if bits == 0 {
+                    continue;
+                }
+                let ok = _mm256_castsi256_ps(_mm256_cmpeq_epi32(
+                    _mm256_and_si256(_mm256_set1_epi32(bits), lane_bit),
+                    lane_bit,
+                ));
+                let v = u.wrapping_add_signed(p.off);
                 let ex = _mm256_sub_ps(_mm256_loadu_ps(xp.add(v)), ux);
                 let ey = _mm256_sub_ps(_mm256_loadu_ps(yp.add(v)), uy);
                 let q = _mm256_add_ps(_mm256_mul_ps(ex, ex), _mm256_mul_ps(ey, ey));
@@ -1227,12 +1501,15 @@ unsafe fn pull_floor_avx2(
                 let t = _mm256_sub_ps(b, sv);
                 let tt = _mm256_mul_ps(_mm256_mul_ps(t, t), slack);
                 let may = _mm256_and_ps(
-                    _mm256_cmp_ps::<_CMP_GT_OQ>(t, zero),
-                    _mm256_cmp_ps::<_CMP_LE_OQ>(q, tt),
+                    ok,
+                    _mm256_and_ps(
+                        _mm256_cmp_ps::<_CMP_GT_OQ>(t, zero),
+                        _mm256_cmp_ps::<_CMP_LE_OQ>(q, tt),
+                    ),
                 );
                 if _mm256_movemask_ps(may) != 0 {
                     let cand = _mm256_add_ps(sv, _mm256_sqrt_ps(q));
-                    let lt = _mm256_cmp_ps::<_CMP_LT_OQ>(cand, b);
+                    let lt = _mm256_and_ps(ok, _mm256_cmp_ps::<_CMP_LT_OQ>(cand, b));
                     b = _mm256_blendv_ps(b, cand, lt);
                 }
             }
@@ -1241,61 +1518,181 @@ unsafe fn pull_floor_avx2(
         i += 8;
     }
     while i < n {
-        pull_floor_lane(best, d, xs, ys, base + i, i, offs);
+        pull_floor_lane(best, d, xs, ys, base + i, i, col + i, pulls);
         i += 1;
     }
 }
 
-/// One row of a sweep: pulls from the rows the sweep has done (vectorised for interior pixels,
-/// checked move by move for the others), then along the row both ways. Whether any pixel of
-/// the row got shorter.
+/// [`pull_floor_avx2`] with 16 lanes and the move's column bits as the lane mask.
+///
+/// # Safety
+/// AVX-512F must be available; otherwise as [`pull_floor_avx2`].
+#[allow(clippy::too_many_arguments)]
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn pull_floor_avx512(
+    best: &mut [f32],
+    d: &[f32],
+    xs: &[f32],
+    ys: &[f32],
+    base: usize,
+    col: usize,
+    pulls: &[Pull<'_>],
+    first: &[u8],
+    len: usize,
+) {
+    use std::arch::x86_64::*;
+    let n = best.len();
+    debug_assert!(base + n <= len && len <= d.len().min(xs.len()).min(ys.len()));
+    let slack = _mm512_set1_ps(SLACK);
+    let zero = _mm512_setzero_ps();
+    let (dp, xp, yp) = (d.as_ptr(), xs.as_ptr(), ys.as_ptr());
+    let mut i = 0;
+    while i + 16 <= n {
+        // SAFETY: i + 16 <= n, so every load below reads inside the rows the caller vouched
+        // for.
+        unsafe {
+            let u = base + i;
+            let mut b = _mm512_loadu_ps(best.as_ptr().add(i));
+            let ux = _mm512_loadu_ps(xp.add(u));
+            let uy = _mm512_loadu_ps(yp.add(u));
+            let f = first[(col + i) >> 6] as usize;
+            for j in 0..pulls.len() {
+                let p = &pulls[order(j, f)];
+                let ok = bits_at(p.allowed, col + i) as __mmask16;
+                if ok == 0 {
+                    continue;
+                }
+                let v = u.wrapping_add_signed(p.off);
+                let sv = _mm512_loadu_ps(dp.add(v));
+                let t = _mm512_sub_ps(b, sv);
+                // Lanes the move may shorten at all (t > 0): where none, the floor points are
+                // not read.
+                let pos = _mm512_mask_cmp_ps_mask::<_CMP_GT_OQ>(ok, t, zero);
+                if pos == 0 {
+                    continue;
+                }
+                let ex = _mm512_sub_ps(_mm512_loadu_ps(xp.add(v)), ux);
+                let ey = _mm512_sub_ps(_mm512_loadu_ps(yp.add(v)), uy);
+                let q = _mm512_add_ps(_mm512_mul_ps(ex, ex), _mm512_mul_ps(ey, ey));
+                let tt = _mm512_mul_ps(_mm512_mul_ps(t, t), slack);
+                let may = _mm512_mask_cmp_ps_mask::<_CMP_LE_OQ>(pos, q, tt);
+                if may != 0 {
+                    let cand = _mm512_add_ps(sv, _mm512_sqrt_ps(q));
+                    let lt = _mm512_mask_cmp_ps_mask::<_CMP_LT_OQ>(ok, cand, b);
+                    b = _mm512_mask_blend_ps(lt, b, cand);
+                }
+            }
+            _mm512_storeu_ps(best.as_mut_ptr().add(i), b);
+        }
+        i += 16;
+    }
+    while i < n {
+        pull_floor_lane(best, d, xs, ys, base + i, i, col + i, pulls);
+        i += 1;
+    }
+}
+
+/// Per 64 columns of row `r`, the move of `moves` whose image direction is nearest the goal's
+/// (`goal` = row, column): on open floor the shortest way runs straight to the goal, so that
+/// move is tried first, and its candidate lets the square-root test reject most of the others
+/// (the order changes nothing else: the result is the minimum of the same candidates).
+fn first_moves(moves: &[&Move], r: usize, w: usize, goal: (usize, usize)) -> Vec<u8> {
+    let dirs: Vec<(f32, f32)> = moves
+        .iter()
+        .map(|m| {
+            let n = ((m.dx * m.dx + m.dy * m.dy) as f32).sqrt();
+            (m.dx as f32 / n, m.dy as f32 / n)
+        })
+        .collect();
+    (0..w.div_ceil(64))
+        .map(|k| {
+            let (vx, vy) = (
+                goal.1 as f32 - (k * 64 + 32) as f32,
+                goal.0 as f32 - r as f32,
+            );
+            let mut best = (f32::NEG_INFINITY, 0u8);
+            for (i, &(mx, my)) in dirs.iter().enumerate() {
+                let c = mx * vx + my * vy;
+                if c > best.0 {
+                    best = (c, i as u8);
+                }
+            }
+            best.1
+        })
+        .collect()
+}
+
+/// One row of a sweep, on the columns `span`: pulls from the rows the sweep has done
+/// (vectorised for interior pixels, checked move by move for the others), then along the row
+/// both ways (as far as a change goes, whatever `span`). The columns that got shorter.
 #[allow(clippy::too_many_arguments)]
 fn relax_row(
     g: &Graph,
     d: &mut [f32],
     r: usize,
+    span: Span,
+    goal: (usize, usize),
     inner: &[&Move],
     all: &[&Move],
     best: &mut [f32],
     hcost: &mut [f32],
-) -> bool {
+) -> Span {
     let (w, wp, pad) = (g.w, g.wp, g.pad);
+    let (lo, hi) = (span.lo, span.hi.min(w));
     let base = (r + pad) * wp + pad;
     let pass = &g.passable[base..base + w];
     let int = &g.interior[base..base + w];
+    let mut changed = Span::EMPTY;
     // Interior pixels: the best pull so far starts at the pixel's own distance (a pull that is
     // not shorter changes nothing), so that most moves of a settled row are rejected before
     // their square root is taken (see [`pull_floor`]).
-    best.copy_from_slice(&d[base..base + w]);
+    let best = &mut best[lo..hi];
+    best.copy_from_slice(&d[base + lo..base + hi]);
     match &g.coords {
         None => {
             for mv in inner {
-                let src = base.wrapping_add_signed(mv.off);
+                let src = (base + lo).wrapping_add_signed(mv.off);
                 let c = mv.cost;
-                for (b, &x) in best.iter_mut().zip(&d[src..src + w]) {
+                for (b, &x) in best.iter_mut().zip(&d[src..src + (hi - lo)]) {
                     let cand = x + c;
                     *b = if cand < *b { cand } else { *b };
                 }
             }
         }
         Some((xs, ys)) => {
-            let offs: Vec<isize> = inner.iter().map(|mv| mv.off).collect();
-            pull_floor_par(&mut best[..w], d, xs, ys, base, &offs);
+            // Every pixel alike: the masks say which moves each may take (in floor units an
+            // interior pixel takes every move, so `inner` is `all`).
+            let mb = g.move_bits.as_ref().expect("floor units have move masks");
+            let pulls: Vec<Pull<'_>> = all
+                .iter()
+                .map(|mv| Pull {
+                    off: mv.off,
+                    allowed: mb.of(r, mv.k),
+                })
+                .collect();
+            let first = first_moves(all, r, w, goal);
+            pull_floor_par(best, d, xs, ys, base + lo, lo, &pulls, &first);
         }
     }
-    let mut improved = false;
+    let floor_units = g.coords.is_some();
     {
-        let row = &mut d[base..base + w];
-        for ((x, &b), &i) in row.iter_mut().zip(best.iter()).zip(int) {
-            if i != 0 && b < *x {
+        let row = &mut d[base + lo..base + hi];
+        for (k, ((x, &b), &i)) in row
+            .iter_mut()
+            .zip(best.iter())
+            .zip(&int[lo..hi])
+            .enumerate()
+        {
+            if (floor_units || i != 0) && b < *x {
                 *x = b;
-                improved = true;
+                changed = changed.with(lo + k, lo + k);
             }
         }
     }
-    // Pixels near non-passable ones: every move, checked.
-    for c in 0..w {
-        if pass[c] == 0 || int[c] != 0 {
+    // Pixels near non-passable ones (pixel units): every move, checked.
+    for c in lo..hi {
+        if floor_units || pass[c] == 0 || int[c] != 0 {
             continue;
         }
         let u = base + c;
@@ -1327,13 +1724,17 @@ fn relax_row(
         }
         if du < d[u] {
             d[u] = du;
-            improved = true;
+            changed = changed.with(c, c);
         }
     }
-    // Thin pixels: their extra moves.
+    // Thin pixels in the span: their extra moves.
     if let Some(x) = &g.extra {
         for k in x.row_nodes[r] as usize..x.row_nodes[r + 1] as usize {
             let u = x.nodes[k] as usize;
+            let c = u - base;
+            if c < lo || c >= hi {
+                continue;
+            }
             let mut du = d[u];
             for &(v, cost) in &x.adj[x.start[k] as usize..x.start[k + 1] as usize] {
                 let cand = d[v as usize] + cost;
@@ -1341,7 +1742,7 @@ fn relax_row(
             }
             if du < d[u] {
                 d[u] = du;
-                improved = true;
+                changed = changed.with(c, c);
             }
         }
     }
@@ -1354,22 +1755,21 @@ fn relax_row(
         }
     }
     let row = &mut d[base..base + w];
-    improved |= along_row_forward(row, &hcost[..w], pass);
-    improved |= along_row_backward(row, &hcost[..w], pass);
-    improved
+    changed = changed.union(along_row_forward(row, &hcost[..w], pass));
+    changed.union(along_row_backward(row, &hcost[..w], pass))
 }
 
 /// Block of the scans of [`along_row_forward`] and [`along_row_backward`].
 const SCAN: usize = 16;
 
 /// `row[c] = min(row[c], row[c - 1] + hcost[c])` for c = 1, 2, ... in order, where both pixels
-/// are passable: whether any pixel got shorter. The same updates as the plain loop: a
+/// are passable: the columns that got shorter. The same updates as the plain loop: a
 /// vectorised scan finds the next pixel the old values improve (until a pixel changes, the
 /// loop compares old values), then the change is followed pixel by pixel while it goes on.
-fn along_row_forward(row: &mut [f32], hcost: &[f32], pass: &[u8]) -> bool {
+fn along_row_forward(row: &mut [f32], hcost: &[f32], pass: &[u8]) -> Span {
     let w = row.len();
     let may = |row: &[f32], c: usize| pass[c] & pass[c - 1] != 0 && row[c - 1] + hcost[c] < row[c];
-    let mut improved = false;
+    let mut improved = Span::EMPTY;
     let mut c = 1;
     while c < w {
         // The next c the old values improve.
@@ -1395,7 +1795,7 @@ fn along_row_forward(row: &mut [f32], hcost: &[f32], pass: &[u8]) -> bool {
         // its old value, so the scan resumes after it.
         while c < w && may(row, c) {
             row[c] = row[c - 1] + hcost[c];
-            improved = true;
+            improved = improved.with(c, c);
             c += 1;
         }
         c += 1;
@@ -1405,11 +1805,11 @@ fn along_row_forward(row: &mut [f32], hcost: &[f32], pass: &[u8]) -> bool {
 
 /// `row[c] = min(row[c], row[c + 1] + hcost[c + 1])` for c = w - 2, w - 3, ... in order, where
 /// both pixels are passable: the mirror of [`along_row_forward`].
-fn along_row_backward(row: &mut [f32], hcost: &[f32], pass: &[u8]) -> bool {
+fn along_row_backward(row: &mut [f32], hcost: &[f32], pass: &[u8]) -> Span {
     let w = row.len();
     let may =
         |row: &[f32], c: usize| pass[c] & pass[c + 1] != 0 && row[c + 1] + hcost[c + 1] < row[c];
-    let mut improved = false;
+    let mut improved = Span::EMPTY;
     // Pixels not yet looked at: 0..end.
     let mut end = w - 1;
     while end > 0 {
@@ -1434,7 +1834,7 @@ fn along_row_backward(row: &mut [f32], hcost: &[f32], pass: &[u8]) -> bool {
         }
         while end > 0 && may(row, end - 1) {
             row[end - 1] = row[end] + hcost[end];
-            improved = true;
+            improved = improved.with(end - 1, end - 1);
             end -= 1;
         }
         end = end.saturating_sub(1);
@@ -2105,6 +2505,9 @@ mod tests {
         let extra = coords
             .as_ref()
             .and_then(|(xs, ys)| thin_moves(&passable, &interior, hp, wp, pad, xs, ys, &dirs));
+        let move_bits = coords
+            .is_some()
+            .then(|| MoveBits::build(&passable, &interior, h, w, pad, &moves));
         let g = Graph {
             h,
             w,
@@ -2116,6 +2519,7 @@ mod tests {
             short,
             coords,
             extra,
+            move_bits,
         };
         let goal = (goal[1] as usize + pad) * wp + goal[0] as usize + pad;
         (g, goal)
@@ -2190,11 +2594,16 @@ mod tests {
         xs: &[f32],
         ys: &[f32],
         base: usize,
-        offs: &[isize],
+        col: usize,
+        pulls: &[Pull<'_>],
     ) {
-        for &o in offs {
+        for p in pulls {
             for (i, b) in best.iter_mut().enumerate() {
-                let (u, v) = (base + i, (base + i).wrapping_add_signed(o));
+                let c = col + i;
+                if p.allowed[c >> 6] >> (c & 63) & 1 == 0 {
+                    continue;
+                }
+                let (u, v) = (base + i, (base + i).wrapping_add_signed(p.off));
                 let (ex, ey) = (xs[v] - xs[u], ys[v] - ys[u]);
                 *b = b.min(d[v] + (ex * ex + ey * ey).sqrt());
             }
@@ -2209,7 +2618,12 @@ mod tests {
         let mut s = 5u64;
         let rnd = |s: &mut u64| (lcg(s) % 1_000_000) as f32 / 1_000_000.0;
         for trial in 0..200 {
-            let w = 1 + (lcg(&mut s) % 70) as usize;
+            // Mostly short rows; every tenth one long enough for pull_floor_par to split it.
+            let w = if trial % 10 == 9 {
+                PAR_COLUMNS + (lcg(&mut s) % 600) as usize
+            } else {
+                1 + (lcg(&mut s) % 70) as usize
+            };
             let wp = w + 4;
             let scale = [1e-3f32, 1.0, 300.0][trial % 3];
             let n = 3 * wp;
@@ -2247,21 +2661,72 @@ mod tests {
                     }
                 })
                 .collect();
+            // Column masks starting at a random column (all set, none set, or random bits),
+            // and a random first move per 64 columns.
+            let col = (lcg(&mut s) % 130) as usize;
+            let words = (col + w).div_ceil(64) + 2;
+            let masks: Vec<Vec<u64>> = offs
+                .iter()
+                .map(|_| {
+                    (0..words)
+                        .map(|_| match trial % 5 {
+                            0 => !0u64,
+                            1 => 0,
+                            _ => lcg(&mut s) ^ (lcg(&mut s) << 32),
+                        })
+                        .collect()
+                })
+                .collect();
+            let pulls: Vec<Pull<'_>> = offs
+                .iter()
+                .zip(&masks)
+                .map(|(&off, m)| Pull { off, allowed: m })
+                .collect();
+            let first: Vec<u8> = (0..words)
+                .map(|_| (lcg(&mut s) % pulls.len() as u64) as u8)
+                .collect();
+            let start = best.clone();
             let mut want = best.clone();
-            plain_pull(&mut want, &d, &xs, &ys, base, &offs);
-            pull_floor(&mut best, &d, &xs, &ys, base, &offs);
-            for (i, (a, b)) in best.iter().zip(&want).enumerate() {
-                assert_eq!(
-                    a.to_bits(),
-                    b.to_bits(),
-                    "trial {trial} column {i}: {a} vs {b}"
-                );
+            plain_pull(&mut want, &d, &xs, &ys, base, col, &pulls);
+            pull_floor(&mut best, &d, &xs, &ys, base, col, &pulls, &first);
+            let same = |got: &[f32], path: &str| {
+                for (i, (a, b)) in got.iter().zip(&want).enumerate() {
+                    assert_eq!(
+                        a.to_bits(),
+                        b.to_bits(),
+                        "trial {trial} column {i} ({path}): {a} vs {b}"
+                    );
+                }
+            };
+            same(&best, "dispatched");
+            // Every path, not only the one this machine dispatches to.
+            let mut lane = start.clone();
+            for i in 0..w {
+                pull_floor_lane(&mut lane, &d, &xs, &ys, base + i, i, col + i, &pulls);
+            }
+            same(&lane, "scalar");
+            #[cfg(target_arch = "x86_64")]
+            {
+                if std::arch::is_x86_feature_detected!("avx2") {
+                    let mut b = start.clone();
+                    // SAFETY: AVX2 is present; the rows and masks are those pull_floor checked.
+                    unsafe { pull_floor_avx2(&mut b, &d, &xs, &ys, base, col, &pulls, &first, n) };
+                    same(&b, "avx2");
+                }
+                if std::arch::is_x86_feature_detected!("avx512f") {
+                    let mut b = start.clone();
+                    // SAFETY: as above, with AVX-512F.
+                    unsafe {
+                        pull_floor_avx512(&mut b, &d, &xs, &ys, base, col, &pulls, &first, n)
+                    };
+                    same(&b, "avx512");
+                }
             }
             let mut par = want.clone();
             par.fill(f32::INFINITY);
             let mut want_inf = par.clone();
-            plain_pull(&mut want_inf, &d, &xs, &ys, base, &offs);
-            pull_floor_par(&mut par, &d, &xs, &ys, base, &offs);
+            plain_pull(&mut want_inf, &d, &xs, &ys, base, col, &pulls);
+            pull_floor_par(&mut par, &d, &xs, &ys, base, col, &pulls, &first);
             assert_eq!(par, want_inf, "trial {trial}");
         }
     }
@@ -2287,11 +2752,11 @@ mod tests {
                 })
                 .collect();
             let mut want = row.clone();
-            let mut want_fwd = false;
+            let mut want_fwd = Span::EMPTY;
             for c in 1..w {
                 if pass[c] != 0 && pass[c - 1] != 0 && want[c - 1] + hcost[c] < want[c] {
                     want[c] = want[c - 1] + hcost[c];
-                    want_fwd = true;
+                    want_fwd = want_fwd.with(c, c);
                 }
             }
             let mut got = row.clone();
@@ -2304,12 +2769,12 @@ mod tests {
             // Backward from the forward result, and from the original row.
             for start in [want.clone(), row.clone()] {
                 let mut want_b = start.clone();
-                let mut want_bwd = false;
+                let mut want_bwd = Span::EMPTY;
                 for c in (0..w.saturating_sub(1)).rev() {
                     if pass[c] != 0 && pass[c + 1] != 0 && want_b[c + 1] + hcost[c + 1] < want_b[c]
                     {
                         want_b[c] = want_b[c + 1] + hcost[c + 1];
-                        want_bwd = true;
+                        want_bwd = want_bwd.with(c, c);
                     }
                 }
                 let mut got_b = start.clone();
