@@ -93,6 +93,105 @@ use crate::edt::Mask;
 use crate::error::{CoreError, Result};
 use rayon::prelude::*;
 
+/// The large per-call buffers (a few per pixel: floor points, distances, flags, move masks),
+/// pooled between calls as the MMR engine's scratch is: a 1080p call in floor units needs
+/// ~45 MB of them, and fresh allocations this large are returned to the system when freed, so
+/// every call paid a page fault per 4 KiB again (about a quarter of a floor-units call on the
+/// development VM). Buffers under [`pool::MIN_BYTES`] are not kept; at most [`pool::MAX_BYTES`]
+/// are, in all. A buffer from the pool is filled like a new one: reuse changes no result.
+mod pool {
+    use rayon::prelude::*;
+    use std::sync::Mutex;
+
+    /// Smaller buffers come from the allocator's own free lists: not worth keeping.
+    pub(super) const MIN_BYTES: usize = 1 << 20;
+    /// Most bytes the pool keeps between calls (a 4K mask's buffers fit).
+    pub(super) const MAX_BYTES: usize = 256 << 20;
+    /// Fills of at least this many elements run on rayon's threads.
+    const PAR_FILL: usize = 1 << 18;
+
+    pub(super) struct Pool {
+        f32s: Vec<Vec<f32>>,
+        u8s: Vec<Vec<u8>>,
+        u64s: Vec<Vec<u64>>,
+        i32s: Vec<Vec<i32>>,
+        bytes: usize,
+    }
+
+    static POOL: Mutex<Pool> = Mutex::new(Pool {
+        f32s: Vec::new(),
+        u8s: Vec::new(),
+        u64s: Vec::new(),
+        i32s: Vec::new(),
+        bytes: 0,
+    });
+
+    /// An element type the pool keeps buffers of.
+    pub(super) trait Pooled: Copy + Send + Sync + 'static {
+        fn list(p: &mut Pool) -> &mut Vec<Vec<Self>>;
+    }
+    macro_rules! pooled {
+        ($t:ty, $f:ident) => {
+            impl Pooled for $t {
+                fn list(p: &mut Pool) -> &mut Vec<Vec<$t>> {
+                    &mut p.$f
+                }
+            }
+        };
+    }
+    pooled!(f32, f32s);
+    pooled!(u8, u8s);
+    pooled!(u64, u64s);
+    pooled!(i32, i32s);
+
+    /// `n` copies of `fill`, in a pooled buffer where one is kept (the smallest that holds `n`,
+    /// else the largest).
+    pub(super) fn take<T: Pooled>(n: usize, fill: T) -> Vec<T> {
+        let size = std::mem::size_of::<T>();
+        let mut v = POOL
+            .lock()
+            .ok()
+            .and_then(|mut p| {
+                let list = T::list(&mut p);
+                let fits = (0..list.len())
+                    .filter(|&i| list[i].capacity() >= n)
+                    .min_by_key(|&i| list[i].capacity());
+                let i = fits.or_else(|| (0..list.len()).max_by_key(|&i| list[i].capacity()))?;
+                let v = list.swap_remove(i);
+                p.bytes -= v.capacity() * size;
+                Some(v)
+            })
+            .unwrap_or_default();
+        v.clear();
+        if n < PAR_FILL {
+            v.resize(n, fill);
+        } else {
+            v.par_extend(rayon::iter::repeat_n(fill, n));
+        }
+        v
+    }
+
+    /// Keeps `v` for a later [`take`] (or frees it: small, or the pool is full).
+    pub(super) fn give<T: Pooled>(v: Vec<T>) {
+        let bytes = v.capacity() * std::mem::size_of::<T>();
+        if bytes < MIN_BYTES {
+            return;
+        }
+        if let Ok(mut p) = POOL.lock() {
+            if p.bytes + bytes <= MAX_BYTES {
+                p.bytes += bytes;
+                T::list(&mut p).push(v);
+            }
+        }
+    }
+
+    /// Bytes the pool holds now.
+    #[cfg(test)]
+    pub(super) fn held() -> usize {
+        POOL.lock().map_or(0, |p| p.bytes)
+    }
+}
+
 /// Moves of the pixel stencil, one per octant family: (1, 0), (1, 1), knights, (3, 2), (4, 3).
 const BASE_MOVES: [(i32, i32); 5] = [(1, 0), (1, 1), (2, 1), (3, 2), (4, 3)];
 
@@ -284,7 +383,7 @@ pub fn geodesic_distance(mask: &Mask<'_>, params: &GeodesicParams) -> Result<Vec
 
     let blocked = blocked_by_clearance(mask, clearance, map.as_ref());
     let passable_at =
-        |r: usize, c: usize| mask.floor(r, c) && !blocked.as_ref().is_some_and(|b| b[r * w + c]);
+        |r: usize, c: usize| mask.floor(r, c) && blocked.as_ref().is_none_or(|b| b[r * w + c] == 0);
     if !passable_at(gr, gc) {
         return Err(CoreError::invalid(
             "goal_xy",
@@ -318,7 +417,7 @@ pub fn geodesic_distance(mask: &Mask<'_>, params: &GeodesicParams) -> Result<Vec
             format!("is too large ({h} x {w}) for 32-bit pixel indices"),
         ));
     }
-    let mut passable = vec![0u8; hp * wp];
+    let mut passable = pool::take(hp * wp, 0u8);
     passable
         .par_chunks_mut(wp)
         .enumerate()
@@ -332,7 +431,7 @@ pub fn geodesic_distance(mask: &Mask<'_>, params: &GeodesicParams) -> Result<Vec
             }
             if let Some(b) = &blocked {
                 for (o, &x) in dst.iter_mut().zip(&b[r * w..(r + 1) * w]) {
-                    *o &= u8::from(!x);
+                    *o &= u8::from(x == 0);
                 }
             }
         });
@@ -373,6 +472,11 @@ pub fn geodesic_distance(mask: &Mask<'_>, params: &GeodesicParams) -> Result<Vec
         let src = (r + pad) * wp + pad;
         row.copy_from_slice(&dist[src..src + w]);
     });
+    pool::give(dist);
+    graph.give_back();
+    if let Some(b) = blocked {
+        pool::give(b);
+    }
     Ok(out)
 }
 
@@ -492,7 +596,7 @@ fn segment_pixels(dx: i32, dy: i32) -> Vec<(i32, i32)> {
 /// not exceed the padding.
 fn interior_flags(passable: &[u8], hp: usize, wp: usize, radius: usize) -> Vec<u8> {
     // Rows: AND of the 2 radius + 1 horizontal neighbours (vectorised over shifted slices).
-    let mut row_ok = vec![0u8; hp * wp];
+    let mut row_ok = pool::take(hp * wp, 0u8);
     row_ok
         .par_chunks_mut(wp)
         .zip(passable.par_chunks(wp))
@@ -507,7 +611,7 @@ fn interior_flags(passable: &[u8], hp: usize, wp: usize, radius: usize) -> Vec<u
             }
         });
     // Columns: AND of the 2 radius + 1 row-ok rows around each row.
-    let mut interior = vec![0u8; hp * wp];
+    let mut interior = pool::take(hp * wp, 0u8);
     interior
         .par_chunks_mut(wp)
         .enumerate()
@@ -521,6 +625,7 @@ fn interior_flags(passable: &[u8], hp: usize, wp: usize, radius: usize) -> Vec<u
                 }
             }
         });
+    pool::give(row_ok);
     interior
 }
 
@@ -582,7 +687,7 @@ impl MoveBits {
         let words = w.div_ceil(64) + 1;
         let segs: Vec<Vec<(i32, i32)>> = moves.iter().map(|m| segment_pixels(m.dx, m.dy)).collect();
         let nm = moves.len();
-        let mut bits = vec![0u64; h * nm * words];
+        let mut bits = pool::take(h * nm * words, 0u64);
         bits.par_chunks_mut(nm * words)
             .enumerate()
             .for_each(|(r, out)| {
@@ -647,8 +752,8 @@ fn floor_points_checked(
     let (h, w) = (mask.height(), mask.width());
     let (hp, wp) = (h + 2 * pad, w + 2 * pad);
     let origin = fm.map(goal[0], goal[1]).unwrap_or([0.0, 0.0]);
-    let mut xs = vec![0f32; hp * wp];
-    let mut ys = vec![0f32; hp * wp];
+    let mut xs = pool::take(hp * wp, 0f32);
+    let mut ys = pool::take(hp * wp, 0f32);
     let bad = xs
         .par_chunks_mut(wp)
         .zip(ys.par_chunks_mut(wp))
@@ -753,7 +858,7 @@ fn repad(a: Vec<f32>, h: usize, w: usize, from: usize, to: usize) -> Vec<f32> {
         return a;
     }
     let (wf, wt) = (w + 2 * from, w + 2 * to);
-    let mut out = vec![0f32; (h + 2 * to) * wt];
+    let mut out = pool::take((h + 2 * to) * wt, 0f32);
     out.par_chunks_mut(wt)
         .skip(to)
         .take(h)
@@ -762,6 +867,7 @@ fn repad(a: Vec<f32>, h: usize, w: usize, from: usize, to: usize) -> Vec<f32> {
             let s = (r + from) * wf + from;
             d[to..to + w].copy_from_slice(&a[s..s + w]);
         });
+    pool::give(a);
     out
 }
 
@@ -968,7 +1074,7 @@ fn thin_moves(
     if thin_rows.iter().all(Vec::is_empty) {
         return None;
     }
-    let mut thin = vec![0u8; hp * wp];
+    let mut thin = pool::take(hp * wp, 0u8);
     for &i in thin_rows.iter().flatten() {
         thin[i as usize] = 1;
     }
@@ -1033,6 +1139,7 @@ fn thin_moves(
             out
         })
         .collect();
+    pool::give(thin);
     let nodes: Vec<u32> = thin_rows.into_iter().flatten().collect();
     let node_of = |i: u32| nodes.binary_search(&i).expect("thin pixel");
     let mut deg = vec![0u32; nodes.len() + 1];
@@ -1113,6 +1220,19 @@ struct Graph {
 }
 
 impl Graph {
+    /// Returns the graph's large buffers to the [`pool`].
+    fn give_back(self) {
+        pool::give(self.passable);
+        pool::give(self.interior);
+        if let Some((xs, ys)) = self.coords {
+            pool::give(xs);
+            pool::give(ys);
+        }
+        if let Some(mb) = self.move_bits {
+            pool::give(mb.bits);
+        }
+    }
+
     /// The cost of the move from `u` to `v`.
     #[inline]
     fn cost(&self, u: usize, v: usize, mv: &Move) -> f32 {
@@ -1238,7 +1358,7 @@ fn mark_sources(g: &Graph, dirty: &mut [Vec<Span>; 2], s: usize, changed: Span) 
 /// row-vectorised. `None` when [`MAX_SWEEPS`] were not enough (a maze).
 fn sweeps(g: &Graph, goal: usize) -> Option<Vec<f32>> {
     let (w, pad) = (g.w, g.pad);
-    let mut d = vec![f32::INFINITY; g.passable.len()];
+    let mut d = pool::take(g.passable.len(), f32::INFINITY);
     d[goal] = 0.0;
     let rows = g.h;
     let mut dirty = [vec![Span::EMPTY; rows], vec![Span::EMPTY; rows]];
@@ -1846,7 +1966,7 @@ fn along_row_backward(row: &mut [f32], hcost: &[f32], pass: &[u8]) -> Span {
 /// in pixels a ring of 8 unit buckets (every move costs at least 1, so a bucket's entries are
 /// final in any order), in floor units a radix heap.
 fn dijkstra(g: &Graph, goal: usize) -> Vec<f32> {
-    let mut d = vec![f32::INFINITY; g.passable.len()];
+    let mut d = pool::take(g.passable.len(), f32::INFINITY);
     d[goal] = 0.0;
     let relax = |u: usize, du: f32, d: &mut Vec<f32>, push: &mut dyn FnMut(u32, f32)| {
         let (inner, moves) = g.moves_of(u);
@@ -1970,7 +2090,7 @@ fn blocked_by_clearance(
     mask: &Mask<'_>,
     clearance: f64,
     map: Option<&FloorMap>,
-) -> Option<Vec<bool>> {
+) -> Option<Vec<u8>> {
     let (h, w) = (mask.height(), mask.width());
     // In pixels the nearest obstacle is at least 1 away: clearance <= 1 changes nothing.
     let min_sq = (clearance * clearance).ceil() as u64;
@@ -2013,14 +2133,15 @@ fn blocked_by_clearance(
     // Rows in bands, one difference array per band: +1 where a shape's interval starts, -1 after
     // it ends; a pixel is blocked where the running sum is positive.
     let band = (h / (4 * rayon::current_num_threads().max(1))).max(16);
-    let mut blocked = vec![false; h * w];
+    let mut blocked = pool::take(h * w, 0u8);
+    let mut diffs = pool::take(h * (w + 1), 0i32);
     blocked
         .par_chunks_mut(band * w)
+        .zip(diffs.par_chunks_mut(band * (w + 1)))
         .enumerate()
-        .for_each(|(b, out)| {
+        .for_each(|(b, (out, diff))| {
             let r0 = b * band;
             let r1 = (r0 + band).min(h);
-            let mut diff = vec![0i32; (r1 - r0) * (w + 1)];
             for s in &shapes {
                 let (lo, hi) = s.rows();
                 for r in lo.max(r0)..=hi.min(r1 - 1) {
@@ -2036,10 +2157,11 @@ fn blocked_by_clearance(
                 let d = &diff[r * (w + 1)..(r + 1) * (w + 1)];
                 for (o, &v) in row.iter_mut().zip(d) {
                     acc += v;
-                    *o = acc > 0;
+                    *o = u8::from(acc > 0);
                 }
             }
         });
+    pool::give(diffs);
     Some(blocked)
 }
 
@@ -2409,6 +2531,65 @@ mod tests {
                 let i = r * w + c;
                 assert_eq!(shut[i].is_finite(), edt[i] >= 3.5, "({r}, {c})");
             }
+        }
+    }
+
+    #[test]
+    fn pooled_buffers_change_no_result() {
+        // Large enough that every per-pixel buffer is pooled; obstacles, thin floor and a
+        // clearance so that every pooled buffer is used. A second scene with other sizes runs
+        // in between, so the first one's rerun gets buffers full of another call's values.
+        let scene = |h: usize, w: usize, seed: u64| {
+            let mut s = seed;
+            let mut m = vec![1u8; h * w];
+            for _ in 0..40 {
+                let (r0, c0) = (
+                    (lcg(&mut s) % h as u64) as usize,
+                    (lcg(&mut s) % w as u64) as usize,
+                );
+                for r in r0..(r0 + 25).min(h) {
+                    for c in c0..(c0 + 3 + (lcg(&mut s) % 30) as usize).min(w) {
+                        m[r * w + c] = 0;
+                    }
+                }
+            }
+            for c in 0..w {
+                m[(h / 3) * w + c] = u8::from(c % 97 == 0); // a wall with 1-px necks
+            }
+            let g = [(w / 2) as f64, (2 * h / 3) as f64];
+            m[2 * h / 3 * w + w / 2] = 1;
+            (m, g)
+        };
+        let persp = [0.01, 0.0005, -3.0, 0.0002, -0.006, 4.0, 0.0001, 0.002, 1.0];
+        let call = |m: &[u8], h: usize, w: usize, goal: [f64; 2], cl: f64, hm| {
+            let mask = Mask::new(m, h, w).unwrap();
+            let params = GeodesicParams {
+                goal,
+                clearance: cl,
+                floor_homography: hm,
+            };
+            geodesic_distance(&mask, &params).unwrap()
+        };
+        let (a, ga) = scene(700, 900, 3);
+        let (b, gb) = scene(500, 1100, 8);
+        for (cl, hm) in [
+            (0.0, None),
+            (3.0, None),
+            (0.0, Some(persp)),
+            (0.02, Some(persp)),
+        ] {
+            let first = call(&a, 700, 900, ga, cl, hm);
+            let other = call(&b, 500, 1100, gb, cl, hm);
+            let again = call(&a, 700, 900, ga, cl, hm);
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(
+                bits(&first),
+                bits(&again),
+                "clearance {cl}, homography {hm:?}"
+            );
+            assert_eq!(bits(&other), bits(&call(&b, 500, 1100, gb, cl, hm)));
+            assert!(first.iter().any(|x| x.is_finite() && *x > 0.0));
+            assert!(pool::held() <= pool::MAX_BYTES);
         }
     }
 

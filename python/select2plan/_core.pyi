@@ -142,9 +142,11 @@ def geodesic_distance(
     image direction can make a short path squeezed between two obstacle corners up to ~13 %
     long, on thick or thin floor.
 
-    Releases the GIL. Bad input raises :class:`select2plan.errors.InputError` (a ValueError)
-    naming the argument: an empty, all-zero or non-2-D mask; a goal off the image, not on the
-    floor or not passable; a negative or non-finite clearance; a homography that is not 3x3,
+    Releases the GIL. Keeps its large working buffers (about 20-30 bytes per pixel in floor
+    units, at most 256 MiB in all) for the next call, which then needs no fresh memory from the
+    system; results do not depend on it. Bad input raises
+    :class:`select2plan.errors.InputError` (a ValueError) naming the argument: an empty, all-zero
+    or non-2-D mask; a goal off the image, not on the floor or not passable; a negative or non-finite clearance; a homography that is not 3x3,
     not finite, singular, puts the goal on the horizon or maps a floor pixel behind the camera.
     """
 
