@@ -2100,16 +2100,8 @@ fn blocked_by_clearance(
     // Non-floor pixels with a floor pixel among their 8 neighbours, in row order.
     let border: Vec<(usize, usize)> = (0..h)
         .into_par_iter()
-        .flat_map_iter(|r| {
-            (0..w)
-                .filter(move |&c| {
-                    !mask.floor(r, c)
-                        && (r.saturating_sub(1)..=(r + 1).min(h - 1)).any(|rr| {
-                            (c.saturating_sub(1)..=(c + 1).min(w - 1)).any(|cc| mask.floor(rr, cc))
-                        })
-                })
-                .map(move |c| (r, c))
-        })
+        .map(|r| border_of_row(mask, r).into_iter().map(move |c| (r, c)))
+        .flatten_iter()
         .collect();
     let shapes: Vec<Shape> = match map {
         None => {
@@ -2163,6 +2155,29 @@ fn blocked_by_clearance(
         });
     pool::give(diffs);
     Some(blocked)
+}
+
+/// The columns of row `r`'s non-floor pixels with a floor pixel among their 8 neighbours, in
+/// order (whole-row byte operations: the rows above, at and below ORed, then each column with
+/// its two neighbours).
+fn border_of_row(mask: &Mask<'_>, r: usize) -> Vec<usize> {
+    let (h, w) = (mask.height(), mask.width());
+    let own = mask.row(r);
+    let (up, down) = (mask.row(r.saturating_sub(1)), mask.row((r + 1).min(h - 1)));
+    let col: Vec<u8> = own
+        .iter()
+        .zip(up)
+        .zip(down)
+        .map(|((&a, &b), &c)| u8::from(a != 0) | u8::from(b != 0) | u8::from(c != 0))
+        .collect();
+    let mut near = col.clone();
+    for (n, &v) in near[1..].iter_mut().zip(&col[..w - 1]) {
+        *n |= v;
+    }
+    for (n, &v) in near[..w - 1].iter_mut().zip(&col[1..]) {
+        *n |= v;
+    }
+    (0..w).filter(|&c| own[c] == 0 && near[c] != 0).collect()
 }
 
 /// Floor of the square root of `v`, exact for every u64.
