@@ -21,7 +21,8 @@
 //!   the selections it missed, so the total work never exceeds the plain incremental algorithm's.
 //!   The frontier is a heap of blocks of 32 positions (keyed by their best key); a batch pops
 //!   blocks until it holds enough rows to refresh (1, 2, 4, ... up to 2048 while the top stays
-//!   stale: each batch is one parallel step), and a catch-up stops once the row's score is below
+//!   stale: each batch is one parallel step, one task per block that refreshes its rows in place
+//!   and returns the block's new best key), and a catch-up stops once the row's score is below
 //!   the next block's key (its score is then still an upper bound, with the remaining dots left
 //!   for later).
 //! * **Group bounds** ([`Groups`]), for the episodes of near-duplicate frames a robot's memory is
@@ -54,9 +55,6 @@ use std::sync::Mutex;
 pub(crate) fn chunk_rows(m: usize) -> usize {
     (m / (8 * rayon::current_num_threads().max(1))).clamp(64, 2048)
 }
-
-/// Lazy re-evaluation batches at least this large run in parallel.
-const PAR_BATCH: usize = 32;
 
 /// Per-call buffers of fewer slots than this are filled on the calling thread: a parallel fill
 /// only pays for itself where page faults dominate (millions of rows).
@@ -909,74 +907,106 @@ impl<'a, R: Rows> Engine<'a, R> {
                 break;
             }
             let next = heap.peek().map_or(f32::NEG_INFINITY, |e| e.score);
-            self.refresh_blocks(&batch, next);
-            heap.extend(batch.iter().filter_map(|&b| self.block_best(b)));
+            heap.extend(self.refresh_blocks(&mut batch, next));
             want = (want * 2).min(MAX_BATCH_ROWS);
         }
     }
 
-    /// Brings the rows of `blocks` whose keys reach `next` (the best key left in the frontier)
-    /// up to date: by their group's bound where it brings them below their key, else exactly,
-    /// stopping short once below `next` (such a row cannot be picked before that block is looked
-    /// at; see `refresh_slot`). Keys get the new scores (exact or upper bounds).
+    /// Brings the rows of `blocks` (distinct block numbers) whose keys reach `next` (the best
+    /// key left in the frontier) up to date: by their group's bound where it brings them below
+    /// their key, else exactly, stopping short once below `next` (such a row cannot be picked
+    /// before that block is looked at; see `refresh_slot`). Keys get the new scores (exact or
+    /// upper bounds); returns the blocks' new frontier entries ([`Engine::block_best`]).
+    ///
+    /// Each block is one parallel task that works on its own slots and keys in place and ends
+    /// with its best key: no serial copy of the stale rows out and back, no serial scan of the
+    /// blocks for their best keys afterwards (on the masked near-duplicates of scenario D these
+    /// took ~7 ms of a ~32 ms call).
     ///
     /// Where the group bounds settle few of the rows they are tried on (memories whose
     /// neighbouring rows are alike but not alike enough, see [`GROUP_TRIAL`]), they are dropped
     /// for the rest of the call: they only decide which rows are read, never a score.
-    fn refresh_blocks(&mut self, blocks: &[usize], next: f32) {
+    fn refresh_blocks(&mut self, blocks: &mut [usize], next: f32) -> Vec<Entry> {
         let m = self.sc.keys.len();
-        let mut work: Vec<(usize, Slot, f32)> = Vec::new();
-        for &b in blocks {
-            for p in b * BLOCK..((b + 1) * BLOCK).min(m) {
-                let key = self.sc.keys[p];
-                if key >= next && key != f32::NEG_INFINITY && !self.is_current(p) {
-                    work.push((p, self.sc.slots[p], key));
-                }
-            }
+        // Disjoint mutable views of the blocks, in order of position.
+        blocks.sort_unstable();
+        let mut tasks: Vec<(usize, &mut [Slot], &mut [f32])> = Vec::with_capacity(blocks.len());
+        let (mut slots, mut keys) = (&mut self.sc.slots[..], &mut self.sc.keys[..]);
+        let mut start = 0;
+        for &b in blocks.iter() {
+            let (lo, hi) = (b * BLOCK, ((b + 1) * BLOCK).min(m));
+            let (s, k) = (std::mem::take(&mut slots), std::mem::take(&mut keys));
+            let (blk_s, rest_s) = s[lo - start..].split_at_mut(hi - lo);
+            let (blk_k, rest_k) = k[lo - start..].split_at_mut(hi - lo);
+            tasks.push((lo, blk_s, blk_k));
+            (slots, keys, start) = (rest_s, rest_k, hi);
         }
         let (rows, q, lambda, cand) = (self.rows, self.q, self.lambda, self.cand);
         let (sel_vecs, sel_inv, groups) = (&self.sel_vecs, &self.sel_inv, self.groups.as_ref());
         let inv_norm = &self.sc.inv_norm;
-        // Returns (1 where the row was read (0: settled by its group's bound), 1 where its
-        // group's bound was tried).
-        let one = |(p, slot, key): &mut (usize, Slot, f32)| -> (usize, usize) {
-            let g = gidx(cand, *p);
-            let mut tried = 0;
-            if let Some(gr) = groups {
-                if let Some(ub) = group_ub(gr, rows, sel_vecs, sel_inv, lambda, g, *p, slot) {
-                    tried = 1;
-                    if ub < *key {
-                        *key = ub;
-                        if ub < next {
-                            return (0, 1);
+        let nsel = sel_vecs.len();
+        // Returns (rows read, rows whose group's bound was tried, the block's best entry); a
+        // row not read was settled by its group's bound.
+        type Out = (usize, usize, usize, Option<Entry>);
+        let block = |(lo, slots, keys): &mut (usize, &mut [Slot], &mut [f32])| -> Out {
+            let (mut reads, mut tried, mut settled) = (0, 0, 0);
+            let mut best: Option<Entry> = None;
+            for (o, (slot, key)) in slots.iter_mut().zip(keys.iter_mut()).enumerate() {
+                let p = *lo + o;
+                let g = gidx(cand, p);
+                let current = slot.rel_exact && (lambda == 1.0 || slot.seen as usize == nsel);
+                if *key >= next && *key != f32::NEG_INFINITY && !current {
+                    'row: {
+                        if let Some(gr) = groups {
+                            if let Some(ub) =
+                                group_ub(gr, rows, sel_vecs, sel_inv, lambda, g, p, slot)
+                            {
+                                tried += 1;
+                                if ub < *key {
+                                    *key = ub;
+                                    if ub < next {
+                                        settled += 1;
+                                        break 'row;
+                                    }
+                                }
+                            }
                         }
+                        let inv = inv_at(inv_norm, p);
+                        reads += 1;
+                        *key = match groups {
+                            Some(gr) => {
+                                let gi = if gr.by_row { g } else { p } / GROUP;
+                                let skip = |j: usize, m: f32| gr.skips(gi, j, m);
+                                refresh_slot(rows, g, inv, q, lambda, sel_vecs, slot, next, skip)
+                            }
+                            None => {
+                                refresh_slot(rows, g, inv, q, lambda, sel_vecs, slot, next, no_skip)
+                            }
+                        };
                     }
                 }
-            }
-            let inv = inv_at(inv_norm, *p);
-            *key = match groups {
-                Some(gr) => {
-                    let gi = if gr.by_row { g } else { *p } / GROUP;
-                    let skip = |j: usize, m: f32| gr.skips(gi, j, m);
-                    refresh_slot(rows, g, inv, q, lambda, sel_vecs, slot, next, skip)
+                if *key != f32::NEG_INFINITY {
+                    best = best.max(Some(Entry {
+                        score: *key,
+                        gidx: g as u32,
+                        pos: p as u32,
+                    }));
                 }
-                None => refresh_slot(rows, g, inv, q, lambda, sel_vecs, slot, next, no_skip),
-            };
-            (1, tried)
+            }
+            (reads, tried, settled, best)
         };
-        let add = |a: (usize, usize), b: (usize, usize)| (a.0 + b.0, a.1 + b.1);
-        let (reads, tried) = if work.len() < PAR_BATCH {
-            work.iter_mut().map(one).fold((0, 0), add)
+        let out: Vec<Out> = if tasks.len() < 2 {
+            tasks.iter_mut().map(block).collect()
         } else {
-            work.par_iter_mut()
-                .with_min_len(8)
-                .map(one)
-                .reduce(|| (0, 0), add)
+            tasks.par_iter_mut().with_min_len(1).map(block).collect()
         };
-        let settled = work.len() - reads;
-        self.stats.lazy_evals += reads;
-        self.stats.group_settled += settled;
-        self.group_tries += tried;
+        let mut bests = Vec::with_capacity(out.len());
+        for (reads, tried, settled, best) in out {
+            self.stats.lazy_evals += reads;
+            self.stats.group_settled += settled;
+            self.group_tries += tried;
+            bests.extend(best);
+        }
         if self.groups.is_some()
             && self.group_tries >= GROUP_TRIAL
             && self.stats.group_settled * GROUP_MIN_SETTLED < self.group_tries
@@ -984,10 +1014,7 @@ impl<'a, R: Rows> Engine<'a, R> {
             self.groups = None;
             self.stats.groups_dropped = true;
         }
-        for (p, slot, key) in work {
-            self.sc.slots[p] = slot;
-            self.sc.keys[p] = key;
-        }
+        bests
     }
 }
 
