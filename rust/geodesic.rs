@@ -61,10 +61,15 @@
 //! (the worst direction is (31, 29), whose period exceeds the radius); random masks full of
 //! single-pixel corridors and necks under cameras (anisotropy up to about 3) or stretches of up
 //! to 3 along an image axis: at most 5.3 % (3000 masks; the tests check 8 %). The range
-//! is anisotropy <= 3. Outside it, and for a stretch up to 3 along an oblique direction, a short
+//! is anisotropy <= 3. Cameras beyond it hold the bound too in what was sampled: rays down to
+//! 4 degrees over the floor and roll up to 35 degrees (anisotropy up to about 7, stretched
+//! along oblique image directions where rolled), random masks of 5-24 pixels, thick and thin:
+//! at most 5.3 % in 3000 (a test checks 8 %). Not covered: an affine stretch up to 3 along an
+//! oblique direction (no camera above the floor produced one in that sample) can make a short
 //! path squeezed between obstacle corners at both of its ends (thick or thin floor: the
-//! stencil's short moves are all that fit there) can be up to about 13 % long (1 to 4 random
-//! masks of 5-16 pixels in 1000 under such a stretch); thin moves do not change that.
+//! stencil's short moves are all that fit there) up to about 13 % long (1 to 4 random masks of
+//! 5-16 pixels in 1000 under such a stretch, 8.8 % at most in another 1500); thin moves do not
+//! change that.
 //! Work: one scan of a precomputed tree of the rays within the radius ([`ray_tree`]) per thin
 //! pixel, skipping a ray's rest at its first blocked or open pixel, so a corridor costs about
 //! its visible length and open floor nothing; moves the graph has at the same cost (stencil

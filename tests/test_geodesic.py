@@ -106,14 +106,16 @@ def apply_h(hm: np.ndarray, h: int, w: int) -> np.ndarray:
     return p[..., :2] / p[..., 2:3]
 
 
-def camera_homography(rng: np.random.Generator, h: int, w: int) -> np.ndarray:
+def camera_homography(rng: np.random.Generator, h: int, w: int, *, grazing_deg: float = 28.0,
+                      roll_deg: float = 8.0) -> np.ndarray:
     """Image -> floor (metres) of a random pinhole camera 2-3.5 m up, pitched down so that every
-    pixel's ray meets the floor at 20 degrees or more (anisotropy up to about 3, as the
-    synthetic world's cameras on their floor); yawed and rolled a little."""
+    pixel's ray meets the floor at about ``grazing_deg`` or more (the default: anisotropy up to
+    about 3, as the synthetic world's cameras on their floor); yawed, and rolled by up to
+    ``roll_deg``."""
     half_diag = math.radians(rng.uniform(25, 40))  # half the diagonal field of view
     f = math.hypot(w, h) / 2 / math.tan(half_diag)
-    pitch = rng.uniform(half_diag + math.radians(28), math.radians(88))  # below the horizontal
-    yaw, roll = rng.uniform(-math.pi, math.pi), math.radians(rng.uniform(-8, 8))
+    pitch = rng.uniform(half_diag + math.radians(grazing_deg), math.radians(88))  # below horizontal
+    yaw, roll = rng.uniform(-math.pi, math.pi), math.radians(rng.uniform(-roll_deg, roll_deg))
     height = rng.uniform(2.0, 3.5)
     k = np.array([[f, 0, (w - 1) / 2], [0, f, (h - 1) / 2], [0, 0, 1]])
     # Camera axes in the world: x right, y down, z forward.
@@ -404,6 +406,23 @@ def test_thin_floor_in_floor_units_is_within_the_bound(seed, h, w, camera, aniso
         return
     got = geodesic_distance(mask, goal, floor_homography=hm)
     np.testing.assert_array_equal(np.isfinite(got), goal_component(mask != 0, goal))
+    check_against_reference(got, any_angle(mask != 0, goal, apply_h(hm, h, w)), FLOOR_UNITS)
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), h=st.integers(5, 24), w=st.integers(5, 24),
+       blobs=st.integers(0, 6), grazing=st.floats(4.0, 28.0), roll=st.floats(0.0, 35.0))
+def test_steep_and_rolled_cameras_are_within_the_bound(seed, h, w, blobs, grazing, roll):
+    """Cameras beyond the synthetic world's: rays as flat as 4 degrees over the floor
+    (anisotropy up to about 7) and rolled up to 35 degrees (the stretch then runs along an
+    oblique image direction), on random masks with thin parts: within the floor-units bound."""
+    rng = np.random.default_rng(seed)
+    hm = camera_homography(rng, h, w, grazing_deg=grazing, roll_deg=roll)
+    mask = random_mask(rng, h, w, blobs)
+    goal = pick_goal(rng, mask != 0)
+    if goal is None:
+        return
+    got = geodesic_distance(mask, goal, floor_homography=hm)
     check_against_reference(got, any_angle(mask != 0, goal, apply_h(hm, h, w)), FLOOR_UNITS)
 
 

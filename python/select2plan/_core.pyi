@@ -138,9 +138,11 @@ def geodesic_distance(
     of passable ones: single-pixel corridors and necks) also move straight to every thin pixel
     within 40 pixels in sight, so thin floor is within 8 % for anisotropy up to 3 (measured:
     single-pixel corridors in every direction up to 40 pixels 1.0 / 1.8 / 3.9 % at anisotropy
-    1.5 / 2 / 3; random thin masks under cameras 5.3 %). Not covered: a stretch along an oblique
-    image direction can make a short path squeezed between two obstacle corners up to ~13 %
-    long, on thick or thin floor.
+    1.5 / 2 / 3; random thin masks under cameras 5.3 %). Steeper and rolled cameras too (rays
+    down to 4 degrees over the floor, roll up to 35 degrees, anisotropy up to about 7): at most
+    5.3 % on 3000 random masks (tested at 8 %). Not covered: an affine stretch along an oblique
+    image direction (which no camera in that sample produced) can make a short path squeezed
+    between two obstacle corners up to ~13 % long, on thick or thin floor.
 
     Releases the GIL. Keeps its large working buffers (about 20-30 bytes per pixel in floor
     units, at most 256 MiB in all) for the next call, which then needs no fresh memory from the
