@@ -512,7 +512,15 @@ def test_planner_examples_through_qdrant_equal_the_stores(tpv_memory):
                 inp = _inp(f)
                 ex_s, info_s = TPVPlanner(vlm, s, scenario=scenario).examples(inp)
                 ex_q, info_q = TPVPlanner(vlm, q, scenario=scenario).examples(inp)
-                assert info_q == info_s and len(ex_s) == (4 if scenario != "H" else 0)
+                assert len(ex_s) == (4 if scenario != "H" else 0)
+                # The same picks; the MMR scores agree to float32 rounding only, as they are
+                # computed on Qdrant's normalised copy of the vectors, not the store's raw ones
+                # (with qdrant-client 1.21.0 one 6-decimal score differs in its last digit; with
+                # 1.20.1 none did).
+                strip = [{k: v for k, v in d.items() if k != "score"} for d in info_s]
+                assert [{k: v for k, v in d.items() if k != "score"} for d in info_q] == strip
+                np.testing.assert_allclose([d["score"] for d in info_q],
+                                           [d["score"] for d in info_s], rtol=0, atol=2e-6)
                 assert ex_q == ex_s  # the same annotated images (PNG bytes) and answers
 
 
