@@ -148,8 +148,9 @@ def geodesic_distance(
     units, at most 256 MiB in all) for the next call, which then needs no fresh memory from the
     system; results do not depend on it. Bad input raises
     :class:`select2plan.errors.InputError` (a ValueError) naming the argument: an empty, all-zero
-    or non-2-D mask; a goal off the image, not on the floor or not passable; a negative or non-finite clearance; a homography that is not 3x3,
-    not finite, singular, puts the goal on the horizon or maps a floor pixel behind the camera.
+    or non-2-D mask; a goal off the image, not on the floor or not passable; a negative or
+    non-finite clearance; a homography that is not 3x3, not finite, singular, puts the goal on
+    the horizon or maps a floor pixel behind the camera.
     """
 
 @final
