@@ -87,8 +87,8 @@
 //! no span is left. In floor units every row has, per move, a bit mask of the columns that may
 //! take it ([`MoveBits`], built once: passable and no corner cut), so every pixel, near
 //! obstacles too, is pulled in vector lanes (16 with AVX-512, 8 with AVX2) with the mask as
-//! the lane mask; a pull starts from the pixel's own distance, tries first the move that points
-//! at the goal ([`first_moves`]), and takes a move's square root only where the squared cost
+//! the lane mask; a pull starts from the pixel's own distance and takes a move's square root
+//! only where the squared cost
 //! shows that the move may be shorter ([`pull_floor_avx512`], [`pull_floor_avx2`]), so settled
 //! pixels cost no square roots; the along-row passes scan for the first pixel they change.
 //! Every shortcut computes the same float operations as the plain loops (tests compare every
@@ -1401,17 +1401,7 @@ fn sweeps(g: &Graph, goal: usize) -> Option<Vec<f32>> {
             if span.is_empty() {
                 continue;
             }
-            let changed = relax_row(
-                g,
-                &mut d,
-                r,
-                span,
-                (gr, gc),
-                inner,
-                all,
-                &mut best,
-                &mut hcost,
-            );
+            let changed = relax_row(g, &mut d, r, span, inner, all, &mut best, &mut hcost);
             if !changed.is_empty() {
                 mark_sources(g, &mut dirty, r, changed);
             }
@@ -1461,17 +1451,16 @@ fn pull_floor_par(
     base: usize,
     col: usize,
     pulls: &[Pull<'_>],
-    first: &[u8],
 ) {
     let n = best.len();
     if n < PAR_COLUMNS || rayon::current_num_threads() < 2 {
-        return pull_floor(best, d, xs, ys, base, col, pulls, first);
+        return pull_floor(best, d, xs, ys, base, col, pulls);
     }
     let mid = n / 32 * 16;
     let (b0, b1) = best.split_at_mut(mid);
     rayon::join(
-        || pull_floor_par(b0, d, xs, ys, base, col, pulls, first),
-        || pull_floor_par(b1, d, xs, ys, base + mid, col + mid, pulls, first),
+        || pull_floor_par(b0, d, xs, ys, base, col, pulls),
+        || pull_floor_par(b1, d, xs, ys, base + mid, col + mid, pulls),
     );
 }
 
@@ -1479,9 +1468,7 @@ fn pull_floor_par(
 /// mask): `best[i] = min(best[i], d[v] + |p(v) - p(u)|)` with `u = base + i`, `v = u + off`
 /// and `p` the floor point (`xs`, `ys`), exactly: the same float operations in every path, so
 /// the result does not depend on the path taken. With AVX-512 or AVX2 the square roots (the
-/// bottleneck) are skipped in blocks where no lane can improve (see [`pull_floor_avx2`]); there
-/// the move `first[c / 64]` of `pulls` is tried first in the columns c of its 64 (any order
-/// gives the same minimum).
+/// bottleneck) are skipped in blocks where no lane can improve (see [`pull_floor_avx2`]).
 #[allow(clippy::too_many_arguments)]
 fn pull_floor(
     best: &mut [f32],
@@ -1491,7 +1478,6 @@ fn pull_floor(
     base: usize,
     col: usize,
     pulls: &[Pull<'_>],
-    first: &[u8],
 ) {
     let n = best.len();
     let len = d.len().min(xs.len()).min(ys.len());
@@ -1508,36 +1494,22 @@ fn pull_floor(
             "a move's column mask is too short"
         );
     }
-    assert!(n == 0 || (col + n - 1) >> 6 < first.len());
-    assert!(first.iter().all(|&f| (f as usize) < pulls.len().max(1)));
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx512f") {
             // SAFETY: AVX-512F is present (checked above); every row read is inside the
             // arrays and every mask word inside its mask (asserted above).
-            unsafe { pull_floor_avx512(best, d, xs, ys, base, col, pulls, first, len) };
+            unsafe { pull_floor_avx512(best, d, xs, ys, base, col, pulls, len) };
             return;
         }
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: as above, with AVX2.
-            unsafe { pull_floor_avx2(best, d, xs, ys, base, col, pulls, first, len) };
+            unsafe { pull_floor_avx2(best, d, xs, ys, base, col, pulls, len) };
             return;
         }
     }
     for i in 0..n {
         pull_floor_lane(best, d, xs, ys, base + i, i, col + i, pulls);
-    }
-}
-
-/// The `j`-th move tried when move `f` goes first: f, then the others in their order.
-#[inline(always)]
-fn order(j: usize, f: usize) -> usize {
-    if j == 0 {
-        f
-    } else if j <= f {
-        j - 1
-    } else {
-        j
     }
 }
 
@@ -1589,7 +1561,6 @@ unsafe fn pull_floor_avx2(
     base: usize,
     col: usize,
     pulls: &[Pull<'_>],
-    first: &[u8],
     len: usize,
 ) {
     use std::arch::x86_64::*;
@@ -1607,9 +1578,7 @@ unsafe fn pull_floor_avx2(
             let mut b = _mm256_loadu_ps(best.as_ptr().add(i));
             let ux = _mm256_loadu_ps(xp.add(u));
             let uy = _mm256_loadu_ps(yp.add(u));
-            let f = first[(col + i) >> 6] as usize;
-            for j in 0..pulls.len() {
-                let p = &pulls[order(j, f)];
+            for p in pulls {
                 let bits = (bits_at(p.allowed, col + i) & 0xff) as i32;
                 if bits == 0 {
                     continue;
@@ -1663,7 +1632,6 @@ unsafe fn pull_floor_avx512(
     base: usize,
     col: usize,
     pulls: &[Pull<'_>],
-    first: &[u8],
     len: usize,
 ) {
     use std::arch::x86_64::*;
@@ -1681,9 +1649,7 @@ unsafe fn pull_floor_avx512(
             let mut b = _mm512_loadu_ps(best.as_ptr().add(i));
             let ux = _mm512_loadu_ps(xp.add(u));
             let uy = _mm512_loadu_ps(yp.add(u));
-            let f = first[(col + i) >> 6] as usize;
-            for j in 0..pulls.len() {
-                let p = &pulls[order(j, f)];
+            for p in pulls {
                 let ok = bits_at(p.allowed, col + i) as __mmask16;
                 if ok == 0 {
                     continue;
@@ -1718,38 +1684,9 @@ unsafe fn pull_floor_avx512(
     }
 }
 
-/// Per 64 columns of row `r`, the move of `moves` whose image direction is nearest the goal's
-/// (`goal` = row, column): on open floor the shortest way runs straight to the goal, so that
-/// move is tried first, and its candidate lets the square-root test reject most of the others
-/// (the order changes nothing else: the result is the minimum of the same candidates).
-fn first_moves(moves: &[&Move], r: usize, w: usize, goal: (usize, usize)) -> Vec<u8> {
-    let dirs: Vec<(f32, f32)> = moves
-        .iter()
-        .map(|m| {
-            let n = ((m.dx * m.dx + m.dy * m.dy) as f32).sqrt();
-            (m.dx as f32 / n, m.dy as f32 / n)
-        })
-        .collect();
-    (0..w.div_ceil(64))
-        .map(|k| {
-            let (vx, vy) = (
-                goal.1 as f32 - (k * 64 + 32) as f32,
-                goal.0 as f32 - r as f32,
-            );
-            let mut best = (f32::NEG_INFINITY, 0u8);
-            for (i, &(mx, my)) in dirs.iter().enumerate() {
-                let c = mx * vx + my * vy;
-                if c > best.0 {
-                    best = (c, i as u8);
-                }
-            }
-            best.1
-        })
-        .collect()
-}
-
 /// One row of a sweep, on the columns `span`: pulls from the rows the sweep has done
-/// (vectorised for interior pixels, checked move by move for the others), then along the row
+/// (vectorised: in pixels for interior pixels, the others checked move by move; in floor units
+/// for every pixel, with the move masks), then along the row
 /// both ways (as far as a change goes, whatever `span`). The columns that got shorter.
 #[allow(clippy::too_many_arguments)]
 fn relax_row(
@@ -1757,7 +1694,6 @@ fn relax_row(
     d: &mut [f32],
     r: usize,
     span: Span,
-    goal: (usize, usize),
     inner: &[&Move],
     all: &[&Move],
     best: &mut [f32],
@@ -1796,8 +1732,7 @@ fn relax_row(
                     allowed: mb.of(r, mv.k),
                 })
                 .collect();
-            let first = first_moves(all, r, w, goal);
-            pull_floor_par(best, d, xs, ys, base + lo, lo, &pulls, &first);
+            pull_floor_par(best, d, xs, ys, base + lo, lo, &pulls);
         }
     }
     let floor_units = g.coords.is_some();
@@ -2862,8 +2797,7 @@ mod tests {
                     }
                 })
                 .collect();
-            // Column masks starting at a random column (all set, none set, or random bits),
-            // and a random first move per 64 columns.
+            // Column masks starting at a random column (all set, none set, or random bits).
             let col = (lcg(&mut s) % 130) as usize;
             let words = (col + w).div_ceil(64) + 2;
             let masks: Vec<Vec<u64>> = offs
@@ -2883,13 +2817,10 @@ mod tests {
                 .zip(&masks)
                 .map(|(&off, m)| Pull { off, allowed: m })
                 .collect();
-            let first: Vec<u8> = (0..words)
-                .map(|_| (lcg(&mut s) % pulls.len() as u64) as u8)
-                .collect();
             let start = best.clone();
             let mut want = best.clone();
             plain_pull(&mut want, &d, &xs, &ys, base, col, &pulls);
-            pull_floor(&mut best, &d, &xs, &ys, base, col, &pulls, &first);
+            pull_floor(&mut best, &d, &xs, &ys, base, col, &pulls);
             let same = |got: &[f32], path: &str| {
                 for (i, (a, b)) in got.iter().zip(&want).enumerate() {
                     assert_eq!(
@@ -2911,15 +2842,13 @@ mod tests {
                 if std::arch::is_x86_feature_detected!("avx2") {
                     let mut b = start.clone();
                     // SAFETY: AVX2 is present; the rows and masks are those pull_floor checked.
-                    unsafe { pull_floor_avx2(&mut b, &d, &xs, &ys, base, col, &pulls, &first, n) };
+                    unsafe { pull_floor_avx2(&mut b, &d, &xs, &ys, base, col, &pulls, n) };
                     same(&b, "avx2");
                 }
                 if std::arch::is_x86_feature_detected!("avx512f") {
                     let mut b = start.clone();
                     // SAFETY: as above, with AVX-512F.
-                    unsafe {
-                        pull_floor_avx512(&mut b, &d, &xs, &ys, base, col, &pulls, &first, n)
-                    };
+                    unsafe { pull_floor_avx512(&mut b, &d, &xs, &ys, base, col, &pulls, n) };
                     same(&b, "avx512");
                 }
             }
@@ -2927,7 +2856,7 @@ mod tests {
             par.fill(f32::INFINITY);
             let mut want_inf = par.clone();
             plain_pull(&mut want_inf, &d, &xs, &ys, base, col, &pulls);
-            pull_floor_par(&mut par, &d, &xs, &ys, base, col, &pulls, &first);
+            pull_floor_par(&mut par, &d, &xs, &ys, base, col, &pulls);
             assert_eq!(par, want_inf, "trial {trial}");
         }
     }

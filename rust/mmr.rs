@@ -171,6 +171,12 @@ pub(crate) struct Slot {
 }
 
 impl Slot {
+    /// Whether the slot's score is exact after `nsel` selections (relevance exact and, unless
+    /// `lambda` is 1, caught up on every selection).
+    #[inline]
+    pub fn is_current(&self, lambda: f32, nsel: usize) -> bool {
+        self.rel_exact && (lambda == 1.0 || self.seen as usize == nsel)
+    }
     pub fn exact(rel: f32) -> Self {
         Slot {
             rel,
@@ -715,8 +721,7 @@ impl<'a, R: Rows> Engine<'a, R> {
 
     #[inline]
     fn is_current(&self, p: usize) -> bool {
-        let s = &self.sc.slots[p];
-        s.rel_exact && (self.lambda == 1.0 || s.seen as usize == self.sel_vecs.len())
+        self.sc.slots[p].is_current(self.lambda, self.sel_vecs.len())
     }
 
     /// Sets up group bounds (after the picks so far).
@@ -950,12 +955,10 @@ impl<'a, R: Rows> Engine<'a, R> {
         type Out = (usize, usize, usize, Option<Entry>);
         let block = |(lo, slots, keys): &mut (usize, &mut [Slot], &mut [f32])| -> Out {
             let (mut reads, mut tried, mut settled) = (0, 0, 0);
-            let mut best: Option<Entry> = None;
             for (o, (slot, key)) in slots.iter_mut().zip(keys.iter_mut()).enumerate() {
                 let p = *lo + o;
                 let g = gidx(cand, p);
-                let current = slot.rel_exact && (lambda == 1.0 || slot.seen as usize == nsel);
-                if *key >= next && *key != f32::NEG_INFINITY && !current {
+                if *key >= next && *key != f32::NEG_INFINITY && !slot.is_current(lambda, nsel) {
                     'row: {
                         if let Some(gr) = groups {
                             if let Some(ub) =
@@ -985,15 +988,8 @@ impl<'a, R: Rows> Engine<'a, R> {
                         };
                     }
                 }
-                if *key != f32::NEG_INFINITY {
-                    best = best.max(Some(Entry {
-                        score: *key,
-                        gidx: g as u32,
-                        pos: p as u32,
-                    }));
-                }
             }
-            (reads, tried, settled, best)
+            (reads, tried, settled, best_entry(keys, *lo, cand))
         };
         let out: Vec<Out> = if tasks.len() < 2 {
             tasks.iter_mut().map(block).collect()
@@ -1040,9 +1036,15 @@ pub(crate) const BLOCK: usize = 32;
 /// See [`Engine::block_best`].
 fn block_best(keys: &[f32], cand: Option<&[u32]>, b: usize) -> Option<Entry> {
     let end = ((b + 1) * BLOCK).min(keys.len());
+    best_entry(&keys[b * BLOCK..end], b * BLOCK, cand)
+}
+
+/// The frontier entry of the best key in `keys` (positions `lo..`), none where all are taken.
+fn best_entry(keys: &[f32], lo: usize, cand: Option<&[u32]>) -> Option<Entry> {
     let mut best: Option<Entry> = None;
-    for (p, &k) in keys.iter().enumerate().take(end).skip(b * BLOCK) {
+    for (o, &k) in keys.iter().enumerate() {
         if k != f32::NEG_INFINITY {
+            let p = lo + o;
             best = best.max(Some(Entry {
                 score: k,
                 gidx: gidx(cand, p) as u32,
