@@ -195,6 +195,66 @@ def test_a_failed_plan_stops_and_is_retried_after_retry_after(world) -> None:
     assert bad.calls == 2 and len(logs) == 1
 
 
+class StuckPlanner:
+    """The geometric fallback's answer where no keypoint is nearer the goal: no labels, an
+    error (what it returns for a robot that stands just short of the goal)."""
+
+    name = "stuck"
+
+    def __init__(self) -> None:
+        self.inner = GeometricPlanner()
+
+    def plan(self, inp, keypoints=None) -> Plan:
+        p = self.inner.plan(inp, keypoints)
+        return dataclasses.replace(p, labels=[], via_px=[], pixel_path=p.pixel_path[:1],
+                                   error="no reachable keypoint is nearer the goal than the robot")
+
+
+def test_a_plan_without_labels_still_finishes_on_a_goal_within_reach(world) -> None:
+    """As in the simulated closed loop: a plan with no labels (here with the fallback's "no
+    keypoint nearer" error) from a robot within one ring spacing of the goal, on a straight
+    stretch of floor, drives to the goal; from farther away it stops with the plan's error."""
+    from select2plan.envs.tpv.camera import apply_homography
+
+    scene, frame, cal = world
+    g = frame.goal
+    spacing = KeypointParams.default(cal.width, cal.height).ring_spacing
+    gf = np.array([g.floor_x, g.floor_y])
+    for dist_px, state in ((0.6 * spacing, "tracking"), (3.0 * spacing, "failed")):
+        # A robot pixel dist_px from the goal's, on the floor mask along the whole way.
+        robot_px = None
+        for a in np.linspace(0, 2 * np.pi, 72, endpoint=False):
+            q = np.array([g.x + dist_px * np.cos(a), g.y + dist_px * np.sin(a)])
+            line = np.linspace([g.x, g.y], q, 60).round().astype(int)
+            h, w = cal.floor_mask.shape
+            if not ((line >= 0).all() and (line[:, 0] < w).all() and (line[:, 1] < h).all()):
+                continue
+            if cal.floor_mask[line[:, 1], line[:, 0]].all():
+                robot_px = q
+                break
+        assert robot_px is not None
+        rf = apply_homography(cal.homography, robot_px[None])[0]
+        assert math.hypot(*(rf - gf)) > ControlSettings().goal_tolerance  # not already there
+        heading = math.atan2(gf[1] - rf[1], gf[0] - rf[0])
+        clock = Clock()
+        stuck = StuckPlanner()
+        ctl, logs = _controller(cal, stuck, clock, image_timeout=10, pose_timeout=10)
+        ctl.frame_received(clock.t)
+        ctl.observe(Observation(stamp=clock.t, image=frame.image,
+                                robot_px=(float(robot_px[0]), float(robot_px[1])),
+                                robot_floor=(float(rf[0]), float(rf[1]), heading),
+                                goal_px=(g.x, g.y, g.radius), goal_floor=(g.floor_x, g.floor_y)))
+        ctl.command()
+        _wait(lambda c=ctl: not c.planning)
+        cmd = ctl.command()
+        assert cmd.state == state, (dist_px, cmd, logs)
+        if state == "tracking":
+            assert cmd.v > 0.0  # heading at the goal: straight ahead
+        else:
+            assert (cmd.v, cmd.omega) == (0.0, 0.0)
+            assert "no reachable keypoint is nearer the goal" in (cmd.error or "")
+
+
 def test_at_the_goal_the_command_is_zero(world) -> None:
     scene, frame, cal = world
     clock = Clock()

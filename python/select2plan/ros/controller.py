@@ -691,17 +691,18 @@ class TPVController:
             plan = self.planner.plan(inp)
         except Exception as e:  # a service failure: the robot stops, the node goes on
             return None, None, None, f"plan: {type(e).__name__}: {e}"
-        if not plan.labels and plan.error is None:
-            wp_img = np.zeros((0, 2))
-        elif not plan.ok:
-            return plan, None, None, f"plan: {plan.error or 'no labels'}"
-        else:
-            wp_img = plan.waypoints_px()
+        if plan.labels and not plan.ok:
+            return plan, None, None, f"plan: {plan.error}"
+        # No labels (with or without an error such as "no keypoint nearer the goal"): the robot
+        # itself is the plan's end, and may still finish straight on the goal, as in the
+        # simulated closed loop (`run_closed_loop`).
+        wp_img = plan.waypoints_px() if plan.labels else np.zeros((0, 2))
         last = wp_img[-1] if len(wp_img) else np.asarray(inp.robot_xy, dtype=np.float64)
         if self._near_goal(last, inp.goal):
             wp_img = np.vstack([wp_img, np.asarray(inp.goal[:2], dtype=np.float64)[None]])
         if not len(wp_img):
-            return plan, None, None, "plan: no labels and the goal is not within reach"
+            return plan, None, None, (f"plan: {plan.error}" if plan.error else
+                                      "plan: no labels and the goal is not within reach")
         wp_floor = apply_homography(self.cal.homography, wp_img)
         if self._on_plan is not None:
             try:
