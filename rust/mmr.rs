@@ -19,12 +19,13 @@
 //!   exact argmax. Usually only a handful of rows are touched per step instead of the whole memory.
 //! * Re-evaluations run in small parallel batches; each one reads a row once and catches it up on
 //!   the selections it missed, so the total work never exceeds the plain incremental algorithm's.
-//!   The frontier is a heap of blocks of 32 positions (keyed by their best key); a batch pops
-//!   blocks until it holds enough rows to refresh (1, 2, 4, ... up to 2048 while the top stays
-//!   stale: each batch is one parallel step, one task per block that refreshes its rows in place
-//!   and returns the block's new best key), and a catch-up stops once the row's score is below
-//!   the next block's key (its score is then still an upper bound, with the remaining dots left
-//!   for later).
+//!   The frontier is a bucket queue of rows by key (buckets 2^-9 of a key wide; the best
+//!   buckets' rows in a max-heap, the others in lists, joining in tiers from a histogram of the
+//!   keys): a batch pops the stale rows at the top (1, 2, 4, ... up to 2048 while the top stays
+//!   stale: each batch is one parallel step), and a catch-up stops once the row's score is below
+//!   the next key (its score is then still an upper bound, with the remaining dots left for
+//!   later). Each row costs O(1) bookkeeping outside the heap, so a flat frontier of near-equal
+//!   scores (episodes of near-duplicates at k = 50) costs no more per row than a steep one.
 //! * **Group bounds** ([`Groups`]), for the episodes of near-duplicate frames a robot's memory is
 //!   made of: rows come in groups of 32 (positions for `mmr`, set up in the refresh pass from
 //!   the same read of each row; rows for a `MemoryIndex`, at build) with a centre and an angular
@@ -506,6 +507,8 @@ pub(crate) struct Scratch {
     pub slots: Vec<Slot>,
     pub inv_norm: Vec<f32>,
     pub keys: Vec<f32>,
+    /// The lazy frontier's bucket lists ([`Frontier`]), empty between calls.
+    lists: Vec<Vec<u32>>,
 }
 
 static POOL: Mutex<Vec<Scratch>> = Mutex::new(Vec::new());
@@ -842,50 +845,37 @@ impl<'a, R: Rows> Engine<'a, R> {
             });
     }
 
-    /// The best unselected position of block `b` (positions `b * BLOCK ..`) by key, ties to the
-    /// lowest row id, as a frontier entry.
-    fn block_best(&self, b: usize) -> Option<Entry> {
-        block_best(&self.sc.keys, self.cand, b)
-    }
-
-    /// How many rows of block `b` a refresh against `next` would touch (see `refresh_blocks`).
-    fn stale_at_or_above(&self, b: usize, next: f32) -> usize {
-        let end = ((b + 1) * BLOCK).min(self.sc.keys.len());
-        (b * BLOCK..end)
-            .filter(|&p| {
-                let key = self.sc.keys[p];
-                key >= next && key != f32::NEG_INFINITY && !self.is_current(p)
-            })
-            .count()
-    }
-
     /// Lazy greedy selection from the current keys until `k` picks or no candidates remain.
     ///
-    /// The frontier is a max-heap of blocks of [`BLOCK`] positions, each keyed by its best key
-    /// (a small heap: m / 32 entries). A block at the top whose best row is current holds the
-    /// exact argmax, which is selected. Otherwise the top blocks are popped until their rows
-    /// whose keys reach the next block's key number a batch (doubling while the top stays stale,
-    /// up to [`MAX_BATCH_ROWS`]), and those rows are brought up to date in parallel: first by
-    /// their group's bound (no read of the row), then, if still at or above it, exactly
-    /// (stopping short once below it); the blocks go back in with their new best keys.
+    /// The frontier is a bucket queue of rows by key (see [`Frontier`]): rows sit in fine buckets
+    /// (a relative key resolution of 2^-9); the rows of the best buckets, down to `cur`, are in
+    /// a max-heap (ties to the lowest row id), every other row's key is below bucket `cur`. The
+    /// heap's top, when current, is therefore the exact argmax, which is selected. Otherwise
+    /// stale rows are popped from the top (the next bucket joins the heap when it runs out), a
+    /// batch at a time (1, 2, 4, ... up to [`MAX_BATCH_ROWS`] while the top stays stale), and
+    /// brought up to date in parallel ([`Engine::refresh_rows`]); each goes back into the heap
+    /// or, once its key has fallen below bucket `cur`, into its own bucket's list. Rows join in
+    /// tiers (the best keys first, from a coarse histogram), so a call that needs a few thousand
+    /// rows never touches the others again. The block heap this replaced (blocks of 32 rows
+    /// keyed by their best key) popped each block ~27 times at 1M rows, k = 50, on episodic
+    /// memories, and scanned its 32 keys each time.
     pub fn run_lazy(&mut self) {
-        let nb = self.sc.keys.len().div_ceil(BLOCK);
-        let (keys, cand) = (&self.sc.keys, self.cand);
-        let blocks: Vec<Entry> = (0..nb)
-            .into_par_iter()
-            .filter_map(|b| block_best(keys, cand, b))
-            .collect();
-        let mut heap = BinaryHeap::from(blocks);
-        let mut batch: Vec<usize> = Vec::new();
+        let lists = std::mem::take(&mut self.sc.lists);
+        let mut fr = Frontier::new(&self.sc.keys, &self.sc.slots, self.cand, lists);
         let mut want = 1usize;
-        while self.out.indices.len() < self.k {
+        let mut batch: Vec<u32> = Vec::new();
+        'picks: while self.out.indices.len() < self.k {
+            if fr.heap.is_empty() && !fr.next_bucket(&self.sc.keys, &self.sc.slots, self.cand) {
+                break 'picks;
+            }
             batch.clear();
             let mut pick = None;
-            // Rows of the popped blocks at or above the next key (counted against the key
-            // after each pop: an undercount, as the next key only falls).
-            let mut rows = 0usize;
-            while rows < want && batch.len() < MAX_BATCH_BLOCKS {
-                let Some(&top) = heap.peek() else {
+            while batch.len() < want {
+                let Some(&top) = fr.heap.peek() else {
+                    // The next bucket joins the heap (the batch may span buckets).
+                    if fr.next_bucket(&self.sc.keys, &self.sc.slots, self.cand) {
+                        continue;
+                    }
                     break;
                 };
                 if self.is_current(top.pos as usize) {
@@ -894,115 +884,98 @@ impl<'a, R: Rows> Engine<'a, R> {
                     }
                     break;
                 }
-                heap.pop();
-                let b = top.pos as usize / BLOCK;
-                batch.push(b);
-                let next = heap.peek().map_or(f32::NEG_INFINITY, |e| e.score);
-                rows += self.stale_at_or_above(b, next);
+                fr.heap.pop();
+                batch.push(top.pos);
             }
             if let Some(top) = pick {
-                heap.pop();
-                let p = top.pos as usize;
-                self.select(p, top.score);
-                heap.extend(self.block_best(p / BLOCK));
+                fr.heap.pop();
+                self.select(top.pos as usize, top.score);
                 want = 1;
                 continue;
             }
-            if batch.is_empty() {
-                break;
+            // The best key left: the heap's top, else at most the bucket's floor.
+            let next = match fr.heap.peek() {
+                Some(e) => e.score,
+                None if fr.flat => f32::NEG_INFINITY,
+                None => bucket_floor(fr.cur),
+            };
+            self.refresh_rows(&mut batch, next);
+            for &p in &batch {
+                let key = self.sc.keys[p as usize];
+                let b = bucket_of(key);
+                if fr.flat || b >= fr.cur {
+                    fr.heap.push(Entry {
+                        score: key,
+                        gidx: gidx(self.cand, p as usize) as u32,
+                        pos: p,
+                    });
+                } else {
+                    fr.push(p, key);
+                }
             }
-            let next = heap.peek().map_or(f32::NEG_INFINITY, |e| e.score);
-            heap.extend(self.refresh_blocks(&mut batch, next));
             want = (want * 2).min(MAX_BATCH_ROWS);
         }
+        self.sc.lists = fr.finish();
     }
 
-    /// Brings the rows of `blocks` (distinct block numbers) whose keys reach `next` (the best
-    /// key left in the frontier) up to date: by their group's bound where it brings them below
-    /// their key, else exactly, stopping short once below `next` (such a row cannot be picked
-    /// before that block is looked at; see `refresh_slot`). Keys get the new scores (exact or
-    /// upper bounds); returns the blocks' new frontier entries ([`Engine::block_best`]).
-    ///
-    /// Each block is one parallel task that works on its own slots and keys in place and ends
-    /// with its best key: no serial copy of the stale rows out and back, no serial scan of the
-    /// blocks for their best keys afterwards (on the masked near-duplicates of scenario D these
-    /// took ~7 ms of a ~32 ms call).
+    /// Brings the rows at positions `batch` (distinct, stale, unselected) up to date: by their
+    /// group's bound where it brings them below `next` (the best key left in the frontier), else
+    /// exactly, stopping short once below `next` (such a row cannot be picked before the row
+    /// holding `next` is looked at; see `refresh_slot`). Keys get the new scores (exact or upper
+    /// bounds). Sorts `batch`.
     ///
     /// Where the group bounds settle few of the rows they are tried on (memories whose
     /// neighbouring rows are alike but not alike enough, see [`GROUP_TRIAL`]), they are dropped
     /// for the rest of the call: they only decide which rows are read, never a score.
-    fn refresh_blocks(&mut self, blocks: &mut [usize], next: f32) -> Vec<Entry> {
-        let m = self.sc.keys.len();
-        // Disjoint mutable views of the blocks, in order of position.
-        blocks.sort_unstable();
-        let mut tasks: Vec<(usize, &mut [Slot], &mut [f32])> = Vec::with_capacity(blocks.len());
-        let (mut slots, mut keys) = (&mut self.sc.slots[..], &mut self.sc.keys[..]);
-        let mut start = 0;
-        for &b in blocks.iter() {
-            let (lo, hi) = (b * BLOCK, ((b + 1) * BLOCK).min(m));
-            let (s, k) = (std::mem::take(&mut slots), std::mem::take(&mut keys));
-            let (blk_s, rest_s) = s[lo - start..].split_at_mut(hi - lo);
-            let (blk_k, rest_k) = k[lo - start..].split_at_mut(hi - lo);
-            tasks.push((lo, blk_s, blk_k));
-            (slots, keys, start) = (rest_s, rest_k, hi);
-        }
+    fn refresh_rows(&mut self, batch: &mut [u32], next: f32) {
+        batch.sort_unstable();
         let (rows, q, lambda, cand) = (self.rows, self.q, self.lambda, self.cand);
         let (sel_vecs, sel_inv, groups) = (&self.sel_vecs, &self.sel_inv, self.groups.as_ref());
         let inv_norm = &self.sc.inv_norm;
-        let nsel = sel_vecs.len();
-        // Returns (rows read, rows whose group's bound was tried, the block's best entry); a
-        // row not read was settled by its group's bound.
-        type Out = (usize, usize, usize, Option<Entry>);
-        let block = |(lo, slots, keys): &mut (usize, &mut [Slot], &mut [f32])| -> Out {
-            let (mut reads, mut tried, mut settled) = (0, 0, 0);
-            for (o, (slot, key)) in slots.iter_mut().zip(keys.iter_mut()).enumerate() {
-                let p = *lo + o;
-                let g = gidx(cand, p);
-                if *key >= next && *key != f32::NEG_INFINITY && !slot.is_current(lambda, nsel) {
-                    'row: {
-                        if let Some(gr) = groups {
-                            if let Some(ub) =
-                                group_ub(gr, rows, sel_vecs, sel_inv, lambda, g, p, slot)
-                            {
-                                tried += 1;
-                                if ub < *key {
-                                    *key = ub;
-                                    if ub < next {
-                                        settled += 1;
-                                        break 'row;
-                                    }
-                                }
-                            }
+        // Returns (read, group bound tried, settled by it).
+        let one = |p: usize, slot: &mut Slot, key: &mut f32| -> (usize, usize, usize) {
+            let g = gidx(cand, p);
+            let mut tried = 0;
+            if let Some(gr) = groups {
+                if let Some(ub) = group_ub(gr, rows, sel_vecs, sel_inv, lambda, g, p, slot) {
+                    tried = 1;
+                    if ub < *key {
+                        *key = ub;
+                        if ub < next {
+                            return (0, 1, 1);
                         }
-                        let inv = inv_at(inv_norm, p);
-                        reads += 1;
-                        *key = match groups {
-                            Some(gr) => {
-                                let gi = if gr.by_row { g } else { p } / GROUP;
-                                let skip = |j: usize, m: f32| gr.skips(gi, j, m);
-                                refresh_slot(rows, g, inv, q, lambda, sel_vecs, slot, next, skip)
-                            }
-                            None => {
-                                refresh_slot(rows, g, inv, q, lambda, sel_vecs, slot, next, no_skip)
-                            }
-                        };
                     }
                 }
             }
-            (reads, tried, settled, best_entry(keys, *lo, cand))
+            let inv = inv_at(inv_norm, p);
+            *key = match groups {
+                Some(gr) => {
+                    let gi = if gr.by_row { g } else { p } / GROUP;
+                    let skip = |j: usize, m: f32| gr.skips(gi, j, m);
+                    refresh_slot(rows, g, inv, q, lambda, sel_vecs, slot, next, skip)
+                }
+                None => refresh_slot(rows, g, inv, q, lambda, sel_vecs, slot, next, no_skip),
+            };
+            (1, tried, 0)
         };
-        let out: Vec<Out> = if tasks.len() < 2 {
-            tasks.iter_mut().map(block).collect()
+        let sum =
+            |a: (usize, usize, usize), b: (usize, usize, usize)| (a.0 + b.0, a.1 + b.1, a.2 + b.2);
+        let mut views = disjoint_mut(&mut self.sc.slots, &mut self.sc.keys, batch);
+        let (reads, tried, settled) = if views.len() < PAR_ROWS {
+            views
+                .iter_mut()
+                .map(|(p, s, k)| one(*p, s, k))
+                .fold((0, 0, 0), sum)
         } else {
-            tasks.par_iter_mut().with_min_len(1).map(block).collect()
+            views
+                .par_iter_mut()
+                .with_min_len(PAR_ROWS / 2)
+                .map(|(p, s, k)| one(*p, s, k))
+                .reduce(|| (0, 0, 0), sum)
         };
-        let mut bests = Vec::with_capacity(out.len());
-        for (reads, tried, settled, best) in out {
-            self.stats.lazy_evals += reads;
-            self.stats.group_settled += settled;
-            self.group_tries += tried;
-            bests.extend(best);
-        }
+        self.stats.lazy_evals += reads;
+        self.stats.group_settled += settled;
+        self.group_tries += tried;
         if self.groups.is_some()
             && self.group_tries >= GROUP_TRIAL
             && self.stats.group_settled * GROUP_MIN_SETTLED < self.group_tries
@@ -1010,18 +983,34 @@ impl<'a, R: Rows> Engine<'a, R> {
             self.groups = None;
             self.stats.groups_dropped = true;
         }
-        bests
     }
 }
 
+/// Mutable views of the slots and keys at `pos` (sorted, distinct), with their positions.
+fn disjoint_mut<'s>(
+    mut slots: &'s mut [Slot],
+    mut keys: &'s mut [f32],
+    pos: &[u32],
+) -> Vec<(usize, &'s mut Slot, &'s mut f32)> {
+    let mut out = Vec::with_capacity(pos.len());
+    let mut start = 0usize;
+    for &p in pos {
+        let p = p as usize;
+        let (s, k) = (std::mem::take(&mut slots), std::mem::take(&mut keys));
+        let (slot, rest_s) = s[p - start..].split_first_mut().expect("position in range");
+        let (key, rest_k) = k[p - start..].split_first_mut().expect("position in range");
+        out.push((p, slot, key));
+        (slots, keys, start) = (rest_s, rest_k, p + 1);
+    }
+    out
+}
+
 /// The lazy phase's batches grow to this many rows to refresh (each batch is one parallel
-/// step). On the masked near-duplicate memory of `benches/memory_bench.py` (scenario D), 2048
-/// halves the parallel steps of 512 (~60 instead of ~120 per call) for the same rows read.
+/// step).
 const MAX_BATCH_ROWS: usize = 2048;
 
-/// ... and to at most this many blocks (the rows of a block at or above the next key are
-/// counted as its blocks are popped).
-const MAX_BATCH_BLOCKS: usize = 1024;
+/// A batch of fewer rows than this is refreshed on the calling thread.
+const PAR_ROWS: usize = 32;
 
 /// Group bounds are judged after this many tries (rows whose group has a bound) in the lazy
 /// phase, and dropped for the rest of the call if they settled fewer than one try in
@@ -1030,29 +1019,227 @@ const MAX_BATCH_BLOCKS: usize = 1024;
 const GROUP_TRIAL: usize = 4096;
 const GROUP_MIN_SETTLED: usize = 5;
 
-/// Positions per block of the lazy frontier.
-pub(crate) const BLOCK: usize = 32;
+/// A key's bucket is its order-preserving bits without the low [`BUCKET_SHIFT`]: buckets of
+/// 2^9 floats per binade (a relative width of 2^-9).
+const BUCKET_SHIFT: u32 = 14;
+const NBUCKETS: usize = 1 << (32 - BUCKET_SHIFT);
+/// Tiers are cut on a coarser histogram of the same bits (relative width 2^-3).
+const TIER_SHIFT: u32 = 20;
+const NTIER_BINS: usize = 1 << (32 - TIER_SHIFT);
+/// The first tier holds at least this many rows; each next one eight times more.
+const FIRST_TIER: usize = 4096;
 
-/// See [`Engine::block_best`].
-fn block_best(keys: &[f32], cand: Option<&[u32]>, b: usize) -> Option<Entry> {
-    let end = ((b + 1) * BLOCK).min(keys.len());
-    best_entry(&keys[b * BLOCK..end], b * BLOCK, cand)
+/// `f32` -> `u32`, larger keys to larger values (-0.0 just below 0.0).
+#[inline]
+fn key_ord(k: f32) -> u32 {
+    let b = k.to_bits();
+    if b & 0x8000_0000 != 0 {
+        !b
+    } else {
+        b | 0x8000_0000
+    }
 }
 
-/// The frontier entry of the best key in `keys` (positions `lo..`), none where all are taken.
-fn best_entry(keys: &[f32], lo: usize, cand: Option<&[u32]>) -> Option<Entry> {
-    let mut best: Option<Entry> = None;
-    for (o, &k) in keys.iter().enumerate() {
-        if k != f32::NEG_INFINITY {
-            let p = lo + o;
-            best = best.max(Some(Entry {
-                score: k,
-                gidx: gidx(cand, p) as u32,
-                pos: p as u32,
-            }));
+/// The inverse of [`key_ord`].
+#[inline]
+fn ord_key(o: u32) -> f32 {
+    f32::from_bits(if o & 0x8000_0000 != 0 {
+        o & 0x7fff_ffff
+    } else {
+        !o
+    })
+}
+
+#[inline]
+fn bucket_of(k: f32) -> usize {
+    (key_ord(k) >> BUCKET_SHIFT) as usize
+}
+
+/// The smallest key of bucket `b` (-inf where that is not a number: the bucket of -inf).
+#[inline]
+fn bucket_floor(b: usize) -> f32 {
+    let k = ord_key((b as u32) << BUCKET_SHIFT);
+    if k.is_nan() {
+        f32::NEG_INFINITY
+    } else {
+        k
+    }
+}
+
+/// The lazy phase's frontier: a bucket queue of the candidate rows by key.
+///
+/// Keys only fall (a refresh lowers a stale upper bound or keeps it), so `cur` only moves down,
+/// scanned once per call. The rows of buckets `cur` and above are in `heap` (by key, ties to the
+/// lowest row id), the others in `lists` by bucket. Rows join in tiers of the coarse histogram
+/// `hist`, best keys first: rows of tier bins below `tier_lo` have not joined yet (their keys
+/// are unchanged since the histogram, all below the tier's floor bucket).
+struct Frontier {
+    lists: Vec<Vec<u32>>,
+    /// Buckets that may hold rows (to empty them at the end).
+    touched: Vec<u32>,
+    heap: BinaryHeap<Entry>,
+    cur: usize,
+    hist: Vec<usize>,
+    tier_lo: usize,
+    /// Few rows: all of them in `heap`, no buckets.
+    flat: bool,
+    /// Per position, whether it has joined (a row that joined and fell is not added again).
+    joined: Vec<u64>,
+}
+
+/// Up to this many candidate rows, the frontier is one heap of them all.
+const FLAT_ROWS: usize = 2 * FIRST_TIER;
+
+impl Frontier {
+    /// The histogram of the candidate rows' keys (`lists`: the pooled bucket lists, all empty).
+    fn new(keys: &[f32], slots: &[Slot], cand: Option<&[u32]>, mut lists: Vec<Vec<u32>>) -> Self {
+        if keys.len() <= FLAT_ROWS {
+            let heap = keys
+                .iter()
+                .zip(slots)
+                .enumerate()
+                .filter(|(_, (&k, s))| !s.selected && k != f32::NEG_INFINITY)
+                .map(|(p, (&k, _))| Entry {
+                    score: k,
+                    gidx: gidx(cand, p) as u32,
+                    pos: p as u32,
+                })
+                .collect::<Vec<_>>();
+            return Frontier {
+                lists,
+                touched: Vec::new(),
+                heap: BinaryHeap::from(heap),
+                cur: 0,
+                hist: Vec::new(),
+                tier_lo: 0,
+                flat: true,
+                joined: Vec::new(),
+            };
+        }
+        if lists.len() != NBUCKETS {
+            lists = (0..NBUCKETS).map(|_| Vec::new()).collect();
+        }
+        let hist = keys
+            .par_chunks(1 << 14)
+            .zip(slots.par_chunks(1 << 14))
+            .fold(
+                || vec![0usize; NTIER_BINS],
+                |mut h, (ks, ss)| {
+                    for (&k, s) in ks.iter().zip(ss) {
+                        if !s.selected && k != f32::NEG_INFINITY {
+                            h[(key_ord(k) >> TIER_SHIFT) as usize] += 1;
+                        }
+                    }
+                    h
+                },
+            )
+            .reduce(
+                || vec![0usize; NTIER_BINS],
+                |mut a, b| {
+                    a.iter_mut().zip(&b).for_each(|(x, y)| *x += y);
+                    a
+                },
+            );
+        Frontier {
+            lists,
+            touched: Vec::new(),
+            heap: BinaryHeap::new(),
+            cur: NBUCKETS,
+            hist,
+            tier_lo: NTIER_BINS,
+            flat: false,
+            joined: vec![0u64; keys.len().div_ceil(64)],
         }
     }
-    best
+
+    /// Empties the bucket lists (keeping their allocations) and hands them back for the pool.
+    fn finish(mut self) -> Vec<Vec<u32>> {
+        for &b in &self.touched {
+            self.lists[b as usize].clear();
+        }
+        self.lists
+    }
+
+    /// Puts row `p` (key `key`) into its bucket's list.
+    #[inline]
+    fn push(&mut self, p: u32, key: f32) {
+        let b = bucket_of(key);
+        if self.lists[b].is_empty() {
+            self.touched.push(b as u32);
+        }
+        self.lists[b].push(p);
+    }
+
+    /// Adds the next tier (at least `want` rows, whole bins) to the lists; false if none is left.
+    fn add_tier(&mut self, keys: &[f32], slots: &[Slot], want: usize) -> bool {
+        let hi = self.tier_lo;
+        let mut lo = hi;
+        let mut count = 0usize;
+        while lo > 0 && count < want {
+            lo -= 1;
+            count += self.hist[lo];
+        }
+        while lo > 0 && self.hist[lo - 1] == 0 {
+            lo -= 1;
+        }
+        if count == 0 {
+            self.tier_lo = 0;
+            return false;
+        }
+        self.tier_lo = lo;
+        let (lo, hi) = (lo as u32, hi as u32);
+        let joined = &self.joined;
+        let rows: Vec<u32> = keys
+            .par_iter()
+            .zip(slots.par_iter())
+            .enumerate()
+            .filter_map(|(p, (&k, s))| {
+                let t = key_ord(k) >> TIER_SHIFT;
+                let new = joined[p / 64] & (1 << (p % 64)) == 0;
+                (new && t >= lo && t < hi && !s.selected && k != f32::NEG_INFINITY)
+                    .then_some(p as u32)
+            })
+            .collect();
+        for p in rows {
+            self.joined[p as usize / 64] |= 1 << (p % 64);
+            self.push(p, keys[p as usize]);
+        }
+        true
+    }
+
+    /// Moves `cur` down to the next non-empty bucket (adding tiers as needed) and heaps its rows;
+    /// false when no candidate row is left.
+    fn next_bucket(&mut self, keys: &[f32], slots: &[Slot], cand: Option<&[u32]>) -> bool {
+        if self.flat {
+            return false;
+        }
+        loop {
+            // Buckets at or above the tier's floor hold every row whose key reaches it.
+            let floor = self.tier_lo << (TIER_SHIFT - BUCKET_SHIFT);
+            while self.cur > floor && self.lists[self.cur - 1].is_empty() {
+                self.cur -= 1;
+            }
+            if self.cur > floor {
+                self.cur -= 1;
+                let rows = self.lists[self.cur].drain(..);
+                self.heap.extend(rows.map(|p| Entry {
+                    score: keys[p as usize],
+                    gidx: gidx(cand, p as usize) as u32,
+                    pos: p,
+                }));
+                return true;
+            }
+            let added = if self.tier_lo == NTIER_BINS {
+                0
+            } else {
+                self.hist[self.tier_lo..].iter().sum()
+            };
+            let want = (8 * added).max(FIRST_TIER);
+            if self.tier_lo == 0 || !self.add_tier(keys, slots, want) {
+                return false;
+            }
+        }
+    }
 }
 
 /// Exact greedy MMR over a row-major `n x dim` f32 matrix, read in place (no copy of it).
@@ -1351,6 +1538,52 @@ mod tests {
             st ^= st >> 7;
             st ^= st << 17;
             (st >> 40) as f32 / (1u64 << 24) as f32 - 0.5
+        }
+    }
+
+    /// Bucket keys: `key_ord` follows the floats' total order (-0.0 just below 0.0), `ord_key`
+    /// inverts it, and a bucket's floor is its smallest key, so a key below a bucket's floor is
+    /// in a lower bucket.
+    #[test]
+    fn bucket_keys_follow_the_float_order() {
+        let mut next = noise(11);
+        let mut keys: Vec<f32> = vec![
+            f32::NEG_INFINITY,
+            f32::MIN,
+            -1.0,
+            -f32::MIN_POSITIVE,
+            -1e-45,
+            -0.0,
+            0.0,
+            1e-45,
+            f32::MIN_POSITIVE,
+            1.0,
+            f32::MAX,
+            f32::INFINITY,
+        ];
+        for _ in 0..20_000 {
+            let x = next();
+            keys.push(x);
+            keys.push(x * 1e-30);
+            keys.push(x * 1e30);
+        }
+        keys.sort_by(f32::total_cmp);
+        for w in keys.windows(2) {
+            assert!(key_ord(w[0]) <= key_ord(w[1]), "{} {}", w[0], w[1]);
+            let (b0, b1) = (bucket_of(w[0]), bucket_of(w[1]));
+            assert!(b0 <= b1);
+            if b0 < b1 {
+                // In the heap's order (`total_cmp`: -0.0 below 0.0).
+                assert!(w[0].total_cmp(&bucket_floor(b1)).is_lt() || w[0] == f32::NEG_INFINITY);
+            }
+        }
+        for &k in &keys {
+            assert_eq!(ord_key(key_ord(k)).to_bits(), k.to_bits());
+            let b = bucket_of(k);
+            assert!(b < NBUCKETS);
+            let f = bucket_floor(b);
+            assert!(f <= k, "{f} > {k}");
+            assert_eq!(bucket_of(f), b, "{k}");
         }
     }
 

@@ -320,7 +320,7 @@ fn episodic(
     out
 }
 
-/// Greedy MMR in f64, vectorised over rows (the same answer as `reference`, O(k n d)).
+/// Greedy MMR in f64, vectorised over rows (the same answer as `reference`, O(k n d)), cosine.
 fn reference_fast(
     e: &[f32],
     dim: usize,
@@ -329,8 +329,25 @@ fn reference_fast(
     lambda: f64,
     cands: &[usize],
 ) -> Vec<(usize, f64)> {
+    reference_fast_metric(e, dim, q, k, lambda, cands, true)
+}
+
+/// [`reference_fast`] under cosine (`cosine`) or the dot metric.
+fn reference_fast_metric(
+    e: &[f32],
+    dim: usize,
+    q: &[f32],
+    k: usize,
+    lambda: f64,
+    cands: &[usize],
+    cosine: bool,
+) -> Vec<(usize, f64)> {
     let unit = |v: &[f32]| {
-        let n = v.iter().map(|&x| x as f64 * x as f64).sum::<f64>().sqrt();
+        let n = if cosine {
+            v.iter().map(|&x| x as f64 * x as f64).sum::<f64>().sqrt()
+        } else {
+            1.0
+        };
         v.iter().map(|&x| x as f64 / n).collect::<Vec<f64>>()
     };
     let rows: Vec<Vec<f64>> = e.chunks(dim).map(unit).collect();
@@ -396,6 +413,43 @@ fn episodic_memories_match_reference() {
                         &format!("{ctx} index"),
                     );
                 }
+            }
+        }
+    }
+}
+
+/// The lazy frontier's bucket queue (used above 8192 candidates): many picks, so that rows join
+/// in several tiers and fall through many buckets; scores of both signs (lambda 0.3) and, under
+/// the dot metric, of any magnitude; exact duplicates (equal keys: ties to the lowest row id);
+/// lambda 1 (keys are relevances); with and without a mask; `mmr` and the f32 index.
+#[test]
+fn bucket_frontier_matches_reference() {
+    let (n, dim) = (24_000, 12);
+    let e = episodic(n, dim, 0.05, 200, 6, 4, 99);
+    let mut q = e[(n / 2) * dim..(n / 2 + 1) * dim].to_vec();
+    let mut r = Rng(5);
+    q.iter_mut().for_each(|x| *x += 0.1 * r.next());
+    let all: Vec<usize> = (0..n).collect();
+    let masked: Vec<usize> = (0..n).filter(|i| i % 7 != 3).collect();
+    let masked_i64: Vec<i64> = masked.iter().map(|&i| i as i64).collect();
+    for (metric, tol) in [(Metric::Cosine, 1e-5), (Metric::Dot, 1e-4)] {
+        let cosine = metric == Metric::Cosine;
+        let idx = MemoryIndex::new(&e, n, dim, metric, DType::F32).unwrap();
+        for lambda in [0.3f32, 0.5, 1.0] {
+            for (cands, c64) in [(&all, None), (&masked, Some(&masked_i64[..]))] {
+                let k = 150;
+                let ctx = format!("{metric:?} lambda {lambda} mask {}", c64.is_some());
+                let want = reference_fast_metric(&e, dim, &q, k, lambda as f64, cands, cosine);
+                let got = mmr(&e, n, dim, &q, k, lambda, c64, metric).unwrap();
+                assert_matches(&got.indices, &got.scores, &want, tol, &ctx);
+                let got = idx.mmr(&q, k, lambda, c64).unwrap();
+                assert_matches(
+                    &got.indices,
+                    &got.scores,
+                    &want,
+                    tol,
+                    &format!("{ctx} index"),
+                );
             }
         }
     }
