@@ -19,13 +19,15 @@
 //!   exact argmax. Usually only a handful of rows are touched per step instead of the whole memory.
 //! * Re-evaluations run in small parallel batches; each one reads a row once and catches it up on
 //!   the selections it missed, so the total work never exceeds the plain incremental algorithm's.
-//!   The frontier is a bucket queue of rows by key (buckets 2^-9 of a key wide; the best
-//!   buckets' rows in a max-heap, the others in lists, joining in tiers from a histogram of the
-//!   keys): a batch pops the stale rows at the top (1, 2, 4, ... up to 2048 while the top stays
-//!   stale: each batch is one parallel step), and a catch-up stops once the row's score is below
-//!   the next key (its score is then still an upper bound, with the remaining dots left for
-//!   later). Each row costs O(1) bookkeeping outside the heap, so a flat frontier of near-equal
-//!   scores (episodes of near-duplicates at k = 50) costs no more per row than a steep one.
+//!   The frontier is a heap of blocks of 32 positions (keyed by their best key); a batch pops
+//!   blocks until it holds enough rows to refresh (1, 2, 4, ... up to 2048 while the top stays
+//!   stale: each batch is one parallel step, one task per block that refreshes its rows in place
+//!   and returns the block's new best key), and a catch-up stops once the row's score is below
+//!   the next block's key (its score is then still an upper bound, with the remaining dots left
+//!   for later). Where the frontier turns flat (a pop brings one or two rows up to date: scores
+//!   within a few hundredths at 1M episodic rows and k = 50, or clustered memories), the call
+//!   hands over to a frontier of rows (a bucket queue by key, the best buckets in a heap), whose
+//!   bookkeeping is per row refreshed instead of per block popped.
 //! * **Group bounds** ([`Groups`]), for the episodes of near-duplicate frames a robot's memory is
 //!   made of: rows come in groups of 32 (positions for `mmr`, set up in the refresh pass from
 //!   the same read of each row; rows for a `MemoryIndex`, at build) with a centre and an angular
@@ -221,6 +223,56 @@ impl PartialEq for Entry {
     }
 }
 impl Eq for Entry {}
+
+/// A row in the lazy frontier's heap: [`Entry`] plus what the row's slot knew when it was pushed
+/// (the slot does not change while the row is in the heap), so that checking the top for being
+/// current does not touch the slot.
+#[derive(Clone, Copy, Debug)]
+struct Node {
+    e: Entry,
+    /// `slot.seen`, or [`NOT_EXACT`] where the relevance is only a bound.
+    seen: u32,
+}
+
+const NOT_EXACT: u32 = u32::MAX;
+
+impl Node {
+    #[inline]
+    fn of(keys: &[f32], slots: &[Slot], cand: Option<&[u32]>, p: usize) -> Node {
+        let s = &slots[p];
+        Node {
+            e: Entry {
+                score: keys[p],
+                gidx: gidx(cand, p) as u32,
+                pos: p as u32,
+            },
+            seen: if s.rel_exact { s.seen } else { NOT_EXACT },
+        }
+    }
+
+    /// [`Slot::is_current`] of the row's slot.
+    #[inline]
+    fn is_current(&self, lambda: f32, nsel: usize) -> bool {
+        self.seen != NOT_EXACT && (lambda == 1.0 || self.seen as usize == nsel)
+    }
+}
+
+impl Ord for Node {
+    fn cmp(&self, other: &Self) -> Ordering {
+        self.e.cmp(&other.e)
+    }
+}
+impl PartialOrd for Node {
+    fn partial_cmp(&self, other: &Self) -> Option<Ordering> {
+        Some(self.cmp(other))
+    }
+}
+impl PartialEq for Node {
+    fn eq(&self, other: &Self) -> bool {
+        self.e == other.e
+    }
+}
+impl Eq for Node {}
 
 /// The MMR score; `+ 0.0` turns -0.0 into 0.0 so equal scores compare equal.
 #[inline]
@@ -507,7 +559,7 @@ pub(crate) struct Scratch {
     pub slots: Vec<Slot>,
     pub inv_norm: Vec<f32>,
     pub keys: Vec<f32>,
-    /// The lazy frontier's bucket lists ([`Frontier`]), empty between calls.
+    /// The row frontier's bucket lists ([`Frontier`]), empty between calls.
     lists: Vec<Vec<u32>>,
 }
 
@@ -845,7 +897,195 @@ impl<'a, R: Rows> Engine<'a, R> {
             });
     }
 
+    /// The best unselected position of block `b` (positions `b * BLOCK ..`) by key, ties to the
+    /// lowest row id, as a frontier entry.
+    fn block_best(&self, b: usize) -> Option<Entry> {
+        block_best(&self.sc.keys, self.cand, b)
+    }
+
+    /// How many rows of block `b` a refresh against `next` would touch (see `refresh_blocks`).
+    fn stale_at_or_above(&self, b: usize, next: f32) -> usize {
+        let end = ((b + 1) * BLOCK).min(self.sc.keys.len());
+        (b * BLOCK..end)
+            .filter(|&p| {
+                let key = self.sc.keys[p];
+                key >= next && key != f32::NEG_INFINITY && !self.is_current(p)
+            })
+            .count()
+    }
+
     /// Lazy greedy selection from the current keys until `k` picks or no candidates remain.
+    ///
+    /// The frontier is a max-heap of blocks of [`BLOCK`] positions, each keyed by its best key
+    /// (a small heap: m / 32 entries). A block at the top whose best row is current holds the
+    /// exact argmax, which is selected. Otherwise the top blocks are popped until their rows
+    /// whose keys reach the next block's key number a batch (doubling while the top stays stale,
+    /// up to [`MAX_BATCH_ROWS`]), and those rows are brought up to date in parallel: first by
+    /// their group's bound (no read of the row), then, if still at or above it, exactly
+    /// (stopping short once below it); the blocks go back in with their new best keys.
+    ///
+    /// Where the frontier turns flat (a window of [`HANDOVER_POPS`] pops brought fewer than
+    /// [`HANDOVER_ROWS_PER_POP`] rows each up to date), the rest of the call runs on the row
+    /// frontier ([`Engine::run_lazy_rows`]), from the same keys and slots.
+    pub fn run_lazy(&mut self) {
+        let nb = self.sc.keys.len().div_ceil(BLOCK);
+        let (keys, cand) = (&self.sc.keys, self.cand);
+        let blocks: Vec<Entry> = (0..nb)
+            .into_par_iter()
+            .filter_map(|b| block_best(keys, cand, b))
+            .collect();
+        let mut heap = BinaryHeap::from(blocks);
+        let mut batch: Vec<usize> = Vec::new();
+        let mut want = 1usize;
+        // Blocks popped and rows they brought up to date (read or settled), for the hand-over.
+        let (mut popped, mut refreshed) = (0usize, 0usize);
+        while self.out.indices.len() < self.k {
+            batch.clear();
+            let mut pick = None;
+            // Rows of the popped blocks at or above the next key (counted against the key
+            // after each pop: an undercount, as the next key only falls).
+            let mut rows = 0usize;
+            while rows < want && batch.len() < MAX_BATCH_BLOCKS {
+                let Some(&top) = heap.peek() else {
+                    break;
+                };
+                if self.is_current(top.pos as usize) {
+                    if batch.is_empty() {
+                        pick = Some(top);
+                    }
+                    break;
+                }
+                heap.pop();
+                let b = top.pos as usize / BLOCK;
+                batch.push(b);
+                let next = heap.peek().map_or(f32::NEG_INFINITY, |e| e.score);
+                rows += self.stale_at_or_above(b, next);
+            }
+            if let Some(top) = pick {
+                heap.pop();
+                let p = top.pos as usize;
+                self.select(p, top.score);
+                heap.extend(self.block_best(p / BLOCK));
+                want = 1;
+                continue;
+            }
+            if batch.is_empty() {
+                break;
+            }
+            let next = heap.peek().map_or(f32::NEG_INFINITY, |e| e.score);
+            let (before, settled) = (self.stats.lazy_evals, self.stats.group_settled);
+            heap.extend(self.refresh_blocks(&mut batch, next));
+            popped += batch.len();
+            refreshed += self.stats.lazy_evals - before + self.stats.group_settled - settled;
+            if popped >= HANDOVER_POPS {
+                if refreshed < HANDOVER_ROWS_PER_POP * popped {
+                    // A flat frontier: hand the rest of the call to the row frontier.
+                    drop(heap);
+                    self.stats.row_frontier = true;
+                    return self.run_lazy_rows();
+                }
+                (popped, refreshed) = (0, 0);
+            }
+            want = (want * 2).min(MAX_BATCH_ROWS);
+        }
+    }
+
+    /// Brings the rows of `blocks` (distinct block numbers) whose keys reach `next` (the best
+    /// key left in the frontier) up to date: by their group's bound where it brings them below
+    /// their key, else exactly, stopping short once below `next` (such a row cannot be picked
+    /// before that block is looked at; see `refresh_slot`). Keys get the new scores (exact or
+    /// upper bounds); returns the blocks' new frontier entries ([`Engine::block_best`]).
+    ///
+    /// Each block is one parallel task that works on its own slots and keys in place and ends
+    /// with its best key: no serial copy of the stale rows out and back, no serial scan of the
+    /// blocks for their best keys afterwards (on the masked near-duplicates of scenario D these
+    /// took ~7 ms of a ~32 ms call).
+    ///
+    /// Where the group bounds settle few of the rows they are tried on (memories whose
+    /// neighbouring rows are alike but not alike enough, see [`GROUP_TRIAL`]), they are dropped
+    /// for the rest of the call: they only decide which rows are read, never a score.
+    fn refresh_blocks(&mut self, blocks: &mut [usize], next: f32) -> Vec<Entry> {
+        let m = self.sc.keys.len();
+        // Disjoint mutable views of the blocks, in order of position.
+        blocks.sort_unstable();
+        let mut tasks: Vec<(usize, &mut [Slot], &mut [f32])> = Vec::with_capacity(blocks.len());
+        let (mut slots, mut keys) = (&mut self.sc.slots[..], &mut self.sc.keys[..]);
+        let mut start = 0;
+        for &b in blocks.iter() {
+            let (lo, hi) = (b * BLOCK, ((b + 1) * BLOCK).min(m));
+            let (s, k) = (std::mem::take(&mut slots), std::mem::take(&mut keys));
+            let (blk_s, rest_s) = s[lo - start..].split_at_mut(hi - lo);
+            let (blk_k, rest_k) = k[lo - start..].split_at_mut(hi - lo);
+            tasks.push((lo, blk_s, blk_k));
+            (slots, keys, start) = (rest_s, rest_k, hi);
+        }
+        let (rows, q, lambda, cand) = (self.rows, self.q, self.lambda, self.cand);
+        let (sel_vecs, sel_inv, groups) = (&self.sel_vecs, &self.sel_inv, self.groups.as_ref());
+        let inv_norm = &self.sc.inv_norm;
+        let nsel = sel_vecs.len();
+        // Returns (rows read, rows whose group's bound was tried, the block's best entry); a
+        // row not read was settled by its group's bound.
+        type Out = (usize, usize, usize, Option<Entry>);
+        let block = |(lo, slots, keys): &mut (usize, &mut [Slot], &mut [f32])| -> Out {
+            let (mut reads, mut tried, mut settled) = (0, 0, 0);
+            for (o, (slot, key)) in slots.iter_mut().zip(keys.iter_mut()).enumerate() {
+                let p = *lo + o;
+                let g = gidx(cand, p);
+                if *key >= next && *key != f32::NEG_INFINITY && !slot.is_current(lambda, nsel) {
+                    'row: {
+                        if let Some(gr) = groups {
+                            if let Some(ub) =
+                                group_ub(gr, rows, sel_vecs, sel_inv, lambda, g, p, slot)
+                            {
+                                tried += 1;
+                                if ub < *key {
+                                    *key = ub;
+                                    if ub < next {
+                                        settled += 1;
+                                        break 'row;
+                                    }
+                                }
+                            }
+                        }
+                        let inv = inv_at(inv_norm, p);
+                        reads += 1;
+                        *key = match groups {
+                            Some(gr) => {
+                                let gi = if gr.by_row { g } else { p } / GROUP;
+                                let skip = |j: usize, m: f32| gr.skips(gi, j, m);
+                                refresh_slot(rows, g, inv, q, lambda, sel_vecs, slot, next, skip)
+                            }
+                            None => {
+                                refresh_slot(rows, g, inv, q, lambda, sel_vecs, slot, next, no_skip)
+                            }
+                        };
+                    }
+                }
+            }
+            (reads, tried, settled, best_entry(keys, *lo, cand))
+        };
+        let out: Vec<Out> = if tasks.len() < 2 {
+            tasks.iter_mut().map(block).collect()
+        } else {
+            tasks.par_iter_mut().with_min_len(1).map(block).collect()
+        };
+        let mut bests = Vec::with_capacity(out.len());
+        for (reads, tried, settled, best) in out {
+            self.stats.lazy_evals += reads;
+            self.stats.group_settled += settled;
+            self.group_tries += tried;
+            bests.extend(best);
+        }
+        if self.groups.is_some()
+            && self.group_tries >= GROUP_TRIAL
+            && self.stats.group_settled * GROUP_MIN_SETTLED < self.group_tries
+        {
+            self.groups = None;
+            self.stats.groups_dropped = true;
+        }
+        bests
+    }
+    /// [`Engine::run_lazy`] on a frontier of rows instead of blocks, for flat frontiers.
     ///
     /// The frontier is a bucket queue of rows by key (see [`Frontier`]): rows sit in fine buckets
     /// (a relative key resolution of 2^-9); the rows of the best buckets, down to `cur`, are in
@@ -856,14 +1096,17 @@ impl<'a, R: Rows> Engine<'a, R> {
     /// brought up to date in parallel ([`Engine::refresh_rows`]); each goes back into the heap
     /// or, once its key has fallen below bucket `cur`, into its own bucket's list. Rows join in
     /// tiers (the best keys first, from a coarse histogram), so a call that needs a few thousand
-    /// rows never touches the others again. The block heap this replaced (blocks of 32 rows
-    /// keyed by their best key) popped each block ~27 times at 1M rows, k = 50, on episodic
-    /// memories, and scanned its 32 keys each time.
-    pub fn run_lazy(&mut self) {
+    /// rows never touches the others again. Each row refreshed costs a heap pop and push
+    /// (~60-80 ns on the calling thread), where a block pop costs a scan of 32 keys and slots
+    /// whether one row or thirty are brought up to date: on the block frontier, 1M episodic rows
+    /// at k = 50 popped each block ~27 times (~1.6 rows per pop), 200k rows ~5 times (~14 rows
+    /// per pop, cheaper than here).
+    fn run_lazy_rows(&mut self) {
         let lists = std::mem::take(&mut self.sc.lists);
         let mut fr = Frontier::new(&self.sc.keys, &self.sc.slots, self.cand, lists);
         let mut want = 1usize;
         let mut batch: Vec<u32> = Vec::new();
+        let mut fresh: Vec<Node> = Vec::new();
         'picks: while self.out.indices.len() < self.k {
             if fr.heap.is_empty() && !fr.next_bucket(&self.sc.keys, &self.sc.slots, self.cand) {
                 break 'picks;
@@ -878,14 +1121,14 @@ impl<'a, R: Rows> Engine<'a, R> {
                     }
                     break;
                 };
-                if self.is_current(top.pos as usize) {
+                if top.is_current(self.lambda, self.sel_vecs.len()) {
                     if batch.is_empty() {
-                        pick = Some(top);
+                        pick = Some(top.e);
                     }
                     break;
                 }
                 fr.heap.pop();
-                batch.push(top.pos);
+                batch.push(top.e.pos);
             }
             if let Some(top) = pick {
                 fr.heap.pop();
@@ -895,22 +1138,16 @@ impl<'a, R: Rows> Engine<'a, R> {
             }
             // The best key left: the heap's top, else at most the bucket's floor.
             let next = match fr.heap.peek() {
-                Some(e) => e.score,
+                Some(n) => n.e.score,
                 None if fr.flat => f32::NEG_INFINITY,
                 None => bucket_floor(fr.cur),
             };
-            self.refresh_rows(&mut batch, next);
-            for &p in &batch {
-                let key = self.sc.keys[p as usize];
-                let b = bucket_of(key);
-                if fr.flat || b >= fr.cur {
-                    fr.heap.push(Entry {
-                        score: key,
-                        gidx: gidx(self.cand, p as usize) as u32,
-                        pos: p,
-                    });
+            self.refresh_rows(&mut batch, next, &mut fresh);
+            for &node in &fresh {
+                if fr.flat || bucket_of(node.e.score) >= fr.cur {
+                    fr.heap.push(node);
                 } else {
-                    fr.push(p, key);
+                    fr.push(node.e.pos, node.e.score);
                 }
             }
             want = (want * 2).min(MAX_BATCH_ROWS);
@@ -927,52 +1164,72 @@ impl<'a, R: Rows> Engine<'a, R> {
     /// Where the group bounds settle few of the rows they are tried on (memories whose
     /// neighbouring rows are alike but not alike enough, see [`GROUP_TRIAL`]), they are dropped
     /// for the rest of the call: they only decide which rows are read, never a score.
-    fn refresh_rows(&mut self, batch: &mut [u32], next: f32) {
+    fn refresh_rows(&mut self, batch: &mut [u32], next: f32, out: &mut Vec<Node>) {
         batch.sort_unstable();
         let (rows, q, lambda, cand) = (self.rows, self.q, self.lambda, self.cand);
         let (sel_vecs, sel_inv, groups) = (&self.sel_vecs, &self.sel_inv, self.groups.as_ref());
         let inv_norm = &self.sc.inv_norm;
-        // Returns (read, group bound tried, settled by it).
-        let one = |p: usize, slot: &mut Slot, key: &mut f32| -> (usize, usize, usize) {
+        // The row's new frontier node and what it cost: READ, TRIED (its group's bound),
+        // SETTLED (by that bound, without a read).
+        const READ: u8 = 1;
+        const TRIED: u8 = 2;
+        const SETTLED: u8 = 4;
+        let one = |p: usize, slot: &mut Slot, key: &mut f32| -> (Node, u8) {
             let g = gidx(cand, p);
-            let mut tried = 0;
-            if let Some(gr) = groups {
-                if let Some(ub) = group_ub(gr, rows, sel_vecs, sel_inv, lambda, g, p, slot) {
-                    tried = 1;
-                    if ub < *key {
-                        *key = ub;
-                        if ub < next {
-                            return (0, 1, 1);
+            let mut how = 0;
+            'row: {
+                if let Some(gr) = groups {
+                    if let Some(ub) = group_ub(gr, rows, sel_vecs, sel_inv, lambda, g, p, slot) {
+                        how = TRIED;
+                        if ub < *key {
+                            *key = ub;
+                            if ub < next {
+                                how |= SETTLED;
+                                break 'row;
+                            }
                         }
                     }
                 }
+                let inv = inv_at(inv_norm, p);
+                *key = match groups {
+                    Some(gr) => {
+                        let gi = if gr.by_row { g } else { p } / GROUP;
+                        let skip = |j: usize, m: f32| gr.skips(gi, j, m);
+                        refresh_slot(rows, g, inv, q, lambda, sel_vecs, slot, next, skip)
+                    }
+                    None => refresh_slot(rows, g, inv, q, lambda, sel_vecs, slot, next, no_skip),
+                };
+                how |= READ;
             }
-            let inv = inv_at(inv_norm, p);
-            *key = match groups {
-                Some(gr) => {
-                    let gi = if gr.by_row { g } else { p } / GROUP;
-                    let skip = |j: usize, m: f32| gr.skips(gi, j, m);
-                    refresh_slot(rows, g, inv, q, lambda, sel_vecs, slot, next, skip)
-                }
-                None => refresh_slot(rows, g, inv, q, lambda, sel_vecs, slot, next, no_skip),
+            let node = Node {
+                e: Entry {
+                    score: *key,
+                    gidx: g as u32,
+                    pos: p as u32,
+                },
+                seen: if slot.rel_exact { slot.seen } else { NOT_EXACT },
             };
-            (1, tried, 0)
+            (node, how)
         };
-        let sum =
-            |a: (usize, usize, usize), b: (usize, usize, usize)| (a.0 + b.0, a.1 + b.1, a.2 + b.2);
         let mut views = disjoint_mut(&mut self.sc.slots, &mut self.sc.keys, batch);
-        let (reads, tried, settled) = if views.len() < PAR_ROWS {
-            views
-                .iter_mut()
-                .map(|(p, s, k)| one(*p, s, k))
-                .fold((0, 0, 0), sum)
+        let mut done: Vec<(Node, u8)> = Vec::with_capacity(views.len());
+        if views.len() < PAR_ROWS {
+            done.extend(views.iter_mut().map(|(p, s, k)| one(*p, s, k)));
         } else {
             views
                 .par_iter_mut()
                 .with_min_len(PAR_ROWS / 2)
                 .map(|(p, s, k)| one(*p, s, k))
-                .reduce(|| (0, 0, 0), sum)
-        };
+                .collect_into_vec(&mut done);
+        }
+        let (mut reads, mut tried, mut settled) = (0, 0, 0);
+        out.clear();
+        for (node, how) in done {
+            reads += (how & READ != 0) as usize;
+            tried += (how & TRIED != 0) as usize;
+            settled += (how & SETTLED != 0) as usize;
+            out.push(node);
+        }
         self.stats.lazy_evals += reads;
         self.stats.group_settled += settled;
         self.group_tries += tried;
@@ -984,6 +1241,55 @@ impl<'a, R: Rows> Engine<'a, R> {
             self.stats.groups_dropped = true;
         }
     }
+}
+
+/// The lazy phase's batches grow to this many rows to refresh (each batch is one parallel
+/// step). On the masked near-duplicate memory of `benches/memory_bench.py` (scenario D), 2048
+/// halves the parallel steps of 512 (~60 instead of ~120 per call) for the same rows read.
+const MAX_BATCH_ROWS: usize = 2048;
+
+/// ... and to at most this many blocks (the rows of a block at or above the next key are
+/// counted as its blocks are popped).
+const MAX_BATCH_BLOCKS: usize = 1024;
+
+/// Group bounds are judged after this many tries (rows whose group has a bound) in the lazy
+/// phase, and dropped for the rest of the call if they settled fewer than one try in
+/// [`GROUP_MIN_SETTLED`]: a try costs atomics and, per group and new pick, a dot of its centre,
+/// so a bound that rarely saves a read costs more than it saves.
+const GROUP_TRIAL: usize = 4096;
+const GROUP_MIN_SETTLED: usize = 5;
+
+/// Positions per block of the lazy frontier.
+pub(crate) const BLOCK: usize = 32;
+
+/// The block frontier hands over to the row frontier ([`Engine::run_lazy_rows`]) when a window
+/// of [`HANDOVER_POPS`] block pops brought fewer than [`HANDOVER_ROWS_PER_POP`] rows each up to
+/// date (read or settled). Measured windows (k = 50): 200k episodic rows 5-16 rows per pop (no
+/// hand-over); 1M episodic rows (walk step 0.03) 9.8, 5.1, 3.2 (hand-over at pick 13), step 0.01
+/// from 16 down to 3.8 (at pick 20); clustered memories ~1.0 (at pick 9-17).
+const HANDOVER_POPS: usize = 4096;
+const HANDOVER_ROWS_PER_POP: usize = 4;
+
+/// See [`Engine::block_best`].
+fn block_best(keys: &[f32], cand: Option<&[u32]>, b: usize) -> Option<Entry> {
+    let end = ((b + 1) * BLOCK).min(keys.len());
+    best_entry(&keys[b * BLOCK..end], b * BLOCK, cand)
+}
+
+/// The frontier entry of the best key in `keys` (positions `lo..`), none where all are taken.
+fn best_entry(keys: &[f32], lo: usize, cand: Option<&[u32]>) -> Option<Entry> {
+    let mut best: Option<Entry> = None;
+    for (o, &k) in keys.iter().enumerate() {
+        if k != f32::NEG_INFINITY {
+            let p = lo + o;
+            best = best.max(Some(Entry {
+                score: k,
+                gidx: gidx(cand, p) as u32,
+                pos: p as u32,
+            }));
+        }
+    }
+    best
 }
 
 /// Mutable views of the slots and keys at `pos` (sorted, distinct), with their positions.
@@ -1005,19 +1311,8 @@ fn disjoint_mut<'s>(
     out
 }
 
-/// The lazy phase's batches grow to this many rows to refresh (each batch is one parallel
-/// step).
-const MAX_BATCH_ROWS: usize = 2048;
-
 /// A batch of fewer rows than this is refreshed on the calling thread.
 const PAR_ROWS: usize = 32;
-
-/// Group bounds are judged after this many tries (rows whose group has a bound) in the lazy
-/// phase, and dropped for the rest of the call if they settled fewer than one try in
-/// [`GROUP_MIN_SETTLED`]: a try costs atomics and, per group and new pick, a dot of its centre,
-/// so a bound that rarely saves a read costs more than it saves.
-const GROUP_TRIAL: usize = 4096;
-const GROUP_MIN_SETTLED: usize = 5;
 
 /// A key's bucket is its order-preserving bits without the low [`BUCKET_SHIFT`]: buckets of
 /// 2^9 floats per binade (a relative width of 2^-9).
@@ -1077,7 +1372,7 @@ struct Frontier {
     lists: Vec<Vec<u32>>,
     /// Buckets that may hold rows (to empty them at the end).
     touched: Vec<u32>,
-    heap: BinaryHeap<Entry>,
+    heap: BinaryHeap<Node>,
     cur: usize,
     hist: Vec<usize>,
     tier_lo: usize,
@@ -1099,11 +1394,7 @@ impl Frontier {
                 .zip(slots)
                 .enumerate()
                 .filter(|(_, (&k, s))| !s.selected && k != f32::NEG_INFINITY)
-                .map(|(p, (&k, _))| Entry {
-                    score: k,
-                    gidx: gidx(cand, p) as u32,
-                    pos: p as u32,
-                })
+                .map(|(p, _)| Node::of(keys, slots, cand, p))
                 .collect::<Vec<_>>();
             return Frontier {
                 lists,
@@ -1222,11 +1513,8 @@ impl Frontier {
             if self.cur > floor {
                 self.cur -= 1;
                 let rows = self.lists[self.cur].drain(..);
-                self.heap.extend(rows.map(|p| Entry {
-                    score: keys[p as usize],
-                    gidx: gidx(cand, p as usize) as u32,
-                    pos: p,
-                }));
+                self.heap
+                    .extend(rows.map(|p| Node::of(keys, slots, cand, p as usize)));
                 return true;
             }
             let added = if self.tier_lo == NTIER_BINS {
@@ -1268,6 +1556,8 @@ pub struct Stats {
     pub group_settled: usize,
     /// Whether the group bounds were dropped during the lazy phase as settling too few rows.
     pub groups_dropped: bool,
+    /// Whether the lazy phase handed over from the block frontier to the row frontier.
+    pub row_frontier: bool,
 }
 
 /// [`mmr`] plus its [`Stats`].

@@ -418,41 +418,90 @@ fn episodic_memories_match_reference() {
     }
 }
 
-/// The lazy frontier's bucket queue (used above 8192 candidates): many picks, so that rows join
-/// in several tiers and fall through many buckets; scores of both signs (lambda 0.3) and, under
-/// the dot metric, of any magnitude; exact duplicates (equal keys: ties to the lowest row id);
-/// lambda 1 (keys are relevances); with and without a mask; `mmr` and the f32 index.
+/// Both lazy frontiers against the reference: the block frontier, and the row frontier it hands
+/// over to where the frontier turns flat (its bucket queue is used above 8192 candidates, a
+/// single heap below); many picks, so that rows join in several tiers and fall through many
+/// buckets; scores of both signs (lambda 0.3) and, under the dot metric, of any magnitude; exact
+/// duplicates (equal keys: ties to the lowest row id); lambda 1 (keys are relevances); with and
+/// without a mask; `mmr` and the f32 index.
 #[test]
-fn bucket_frontier_matches_reference() {
-    let (n, dim) = (24_000, 12);
-    let e = episodic(n, dim, 0.05, 200, 6, 4, 99);
-    let mut q = e[(n / 2) * dim..(n / 2 + 1) * dim].to_vec();
-    let mut r = Rng(5);
-    q.iter_mut().for_each(|x| *x += 0.1 * r.next());
-    let all: Vec<usize> = (0..n).collect();
-    let masked: Vec<usize> = (0..n).filter(|i| i % 7 != 3).collect();
-    let masked_i64: Vec<i64> = masked.iter().map(|&i| i as i64).collect();
-    for (metric, tol) in [(Metric::Cosine, 1e-5), (Metric::Dot, 1e-4)] {
-        let cosine = metric == Metric::Cosine;
-        let idx = MemoryIndex::new(&e, n, dim, metric, DType::F32).unwrap();
-        for lambda in [0.3f32, 0.5, 1.0] {
-            for (cands, c64) in [(&all, None), (&masked, Some(&masked_i64[..]))] {
-                let k = 150;
-                let ctx = format!("{metric:?} lambda {lambda} mask {}", c64.is_some());
-                let want = reference_fast_metric(&e, dim, &q, k, lambda as f64, cands, cosine);
-                let got = mmr(&e, n, dim, &q, k, lambda, c64, metric).unwrap();
-                assert_matches(&got.indices, &got.scores, &want, tol, &ctx);
-                let got = idx.mmr(&q, k, lambda, c64).unwrap();
-                assert_matches(
-                    &got.indices,
-                    &got.scores,
-                    &want,
-                    tol,
-                    &format!("{ctx} index"),
-                );
+fn both_lazy_frontiers_match_reference() {
+    let mut handed_over = [0usize; 2];
+    for (n, clustered_rows, k) in [
+        (24_000usize, false, 150),
+        (6_000, true, 300),
+        (60_000, true, 300),
+    ] {
+        let dim = if clustered_rows { 48 } else { 12 };
+        let e = if clustered_rows {
+            clustered(n, dim, 24, 0.6, 17)
+        } else {
+            episodic(n, dim, 0.05, 200, 6, 4, 99)
+        };
+        let mut q = e[(n / 2) * dim..(n / 2 + 1) * dim].to_vec();
+        let mut r = Rng(5);
+        q.iter_mut().for_each(|x| *x += 0.1 * r.next());
+        let all: Vec<usize> = (0..n).collect();
+        let masked: Vec<usize> = (0..n).filter(|i| i % 7 != 3).collect();
+        let masked_i64: Vec<i64> = masked.iter().map(|&i| i as i64).collect();
+        for (metric, tol) in [(Metric::Cosine, 1e-5), (Metric::Dot, 1e-4)] {
+            let cosine = metric == Metric::Cosine;
+            let idx = MemoryIndex::new(&e, n, dim, metric, DType::F32).unwrap();
+            for lambda in [0.3f32, 0.5, 1.0] {
+                for (cands, c64) in [(&all, None), (&masked, Some(&masked_i64[..]))] {
+                    let ctx = format!(
+                        "n {n} clustered {clustered_rows} {metric:?} lambda {lambda} mask {}",
+                        c64.is_some()
+                    );
+                    let want = reference_fast_metric(&e, dim, &q, k, lambda as f64, cands, cosine);
+                    let (got, st) = mmr_with_stats(&e, n, dim, &q, k, lambda, c64, metric).unwrap();
+                    assert_matches(&got.indices, &got.scores, &want, tol, &ctx);
+                    handed_over[st.row_frontier as usize] += 1;
+                    let (got, st) = idx.mmr_with_stats(&q, k, lambda, c64).unwrap();
+                    assert_matches(
+                        &got.indices,
+                        &got.scores,
+                        &want,
+                        tol,
+                        &format!("{ctx} index"),
+                    );
+                    handed_over[st.row_frontier as usize] += 1;
+                }
             }
         }
     }
+    // Both frontiers ran (on these memories about a third of the calls hand over).
+    assert!(handed_over[0] > 0 && handed_over[1] > 0, "{handed_over:?}");
+}
+
+/// Gaussian clusters as in `benches/mmr_side_by_side.py` (centres ~N(0, I), rows = centre +
+/// 0.65 N(0, I), within-cluster cosine ~0.7; a Gaussian from the sum of four uniforms).
+fn gaussian_clusters(n: usize, dim: usize, clusters: usize, seed: u64) -> Vec<f32> {
+    let mut r = Rng(seed | 1);
+    let mut gauss = move || (r.next() + r.next() + r.next() + r.next()) * 0.866;
+    let centres: Vec<f32> = (0..clusters * dim).map(|_| gauss()).collect();
+    let mut out = Vec::with_capacity(n * dim);
+    for i in 0..n {
+        let c = (i * 7919) % clusters;
+        out.extend((0..dim).map(|j| centres[c * dim + j] + 0.65 * gauss()));
+    }
+    out
+}
+
+/// The f32 index's lazy phase on the row frontier: on Gaussian clusters its block pops bring
+/// about one row each up to date, and the call hands over (`mmr`'s own hand-over is covered by
+/// `both_lazy_frontiers_match_reference`).
+#[test]
+fn index_on_the_row_frontier_matches_reference() {
+    let (n, dim, k) = (12_000, 384, 150);
+    let e = gaussian_clusters(n, dim, 16, 3);
+    let q = e[(n / 3) * dim..(n / 3 + 1) * dim].to_vec();
+    let all: Vec<usize> = (0..n).collect();
+    let want = reference_fast(&e, dim, &q, k, 0.5, &all);
+    let idx = MemoryIndex::new(&e, n, dim, Metric::Cosine, DType::F32).unwrap();
+    let (got, st) = idx.mmr_with_stats(&q, k, 0.5, None).unwrap();
+    assert!(st.row_frontier, "{st:?}");
+    assert_matches(&got.indices, &got.scores, &want, 1e-5, "f32 index");
 }
 
 /// On a memory of episodes, the group bounds settle stale rows without reading them (the counter
