@@ -1264,11 +1264,12 @@ pub(crate) const BLOCK: usize = 32;
 
 /// The block frontier hands over to the row frontier ([`Engine::run_lazy_rows`]) when a window
 /// of [`HANDOVER_POPS`] block pops brought fewer than [`HANDOVER_ROWS_PER_POP`] rows each up to
-/// date (read or settled). Measured windows (k = 50): 200k episodic rows 5-16 rows per pop (no
-/// hand-over); 1M episodic rows (walk step 0.03) 9.8, 5.1, 3.2 (hand-over at pick 13), step 0.01
-/// from 16 down to 3.8 (at pick 20); clustered memories ~1.0 (at pick 9-17).
+/// date (read or settled). Measured windows (k = 50, `mmr`): 200k episodic rows 5-16 rows per
+/// pop (no hand-over); 1M episodic rows, walk step 0.03: 9.8, 5.1, 3.2, ... (k = 50 then ~35 %
+/// faster), step 0.01: from 16 slowly down to ~4 (a hand-over at 4 rows per pop was ~5 % slower
+/// there); clustered memories ~1.0 (hand-over at pick 9-17, 5-20 % faster).
 const HANDOVER_POPS: usize = 4096;
-const HANDOVER_ROWS_PER_POP: usize = 4;
+const HANDOVER_ROWS_PER_POP: usize = 3;
 
 /// See [`Engine::block_best`].
 fn block_best(keys: &[f32], cand: Option<&[u32]>, b: usize) -> Option<Entry> {

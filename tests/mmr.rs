@@ -493,7 +493,7 @@ fn gaussian_clusters(n: usize, dim: usize, clusters: usize, seed: u64) -> Vec<f3
 /// `both_lazy_frontiers_match_reference`).
 #[test]
 fn index_on_the_row_frontier_matches_reference() {
-    let (n, dim, k) = (12_000, 384, 150);
+    let (n, dim, k) = (12_000, 384, 300);
     let e = gaussian_clusters(n, dim, 16, 3);
     let q = e[(n / 3) * dim..(n / 3 + 1) * dim].to_vec();
     let all: Vec<usize> = (0..n).collect();
