@@ -1264,10 +1264,11 @@ pub(crate) const BLOCK: usize = 32;
 
 /// The block frontier hands over to the row frontier ([`Engine::run_lazy_rows`]) when a window
 /// of [`HANDOVER_POPS`] block pops brought fewer than [`HANDOVER_ROWS_PER_POP`] rows each up to
-/// date (read or settled). Measured windows (k = 50, `mmr`): 200k episodic rows 5-16 rows per
-/// pop (no hand-over); 1M episodic rows, walk step 0.03: 9.8, 5.1, 3.2, ... (k = 50 then ~35 %
-/// faster), step 0.01: from 16 slowly down to ~4 (a hand-over at 4 rows per pop was ~5 % slower
-/// there); clustered memories ~1.0 (hand-over at pick 9-17, 5-20 % faster).
+/// date (read or settled). Measured windows (k = 50, `mmr`, benches/results/
+/// mmr_row_frontier_18g.txt): 200k episodic rows 8-17 rows per pop (no hand-over); 1M episodic
+/// rows, walk step 0.03: 9.8, 5.1, 3.2, 2.9 (hand-over at pick 13, the call ~34 % faster), step
+/// 0.01: from 16 down to 2.8 (pick 21, within the noise: best of 6 calls 1.14x, median 1.0x);
+/// clustered memories ~1.0 (pick 9, ~26 % faster).
 const HANDOVER_POPS: usize = 4096;
 const HANDOVER_ROWS_PER_POP: usize = 3;
 
