@@ -237,17 +237,23 @@ struct Node {
 const NOT_EXACT: u32 = u32::MAX;
 
 impl Node {
+    /// The node of the row at position `p` with key `key` and slot `slot`.
     #[inline]
-    fn of(keys: &[f32], slots: &[Slot], cand: Option<&[u32]>, p: usize) -> Node {
-        let s = &slots[p];
+    fn new(p: usize, key: f32, cand: Option<&[u32]>, slot: &Slot) -> Node {
         Node {
             e: Entry {
-                score: keys[p],
+                score: key,
                 gidx: gidx(cand, p) as u32,
                 pos: p as u32,
             },
-            seen: if s.rel_exact { s.seen } else { NOT_EXACT },
+            seen: if slot.rel_exact { slot.seen } else { NOT_EXACT },
         }
+    }
+
+    /// The node of the row at position `p`, from the engine's keys and slots.
+    #[inline]
+    fn of(keys: &[f32], slots: &[Slot], cand: Option<&[u32]>, p: usize) -> Node {
+        Node::new(p, keys[p], cand, &slots[p])
     }
 
     /// [`Slot::is_current`] of the row's slot.
@@ -731,6 +737,84 @@ fn refresh_exact<R: Rows>(
     refresh_slot(rows, g, inv, q, lambda, sel_vecs, slot, stop, no_skip)
 }
 
+/// What a lazy refresh of one row needs besides the row's own slot and key (borrowed from the
+/// [`Engine`] apart from its slots and keys, which the refresh tasks split between them).
+struct Refresher<'e, R: Rows> {
+    rows: &'e R,
+    q: &'e [f32],
+    lambda: f32,
+    cand: Option<&'e [u32]>,
+    sel_vecs: &'e [Vec<f32>],
+    sel_inv: &'e [f64],
+    groups: Option<&'e Groups>,
+    inv_norm: &'e [f32],
+}
+
+/// What one lazy refresh of a row did (bits): read the row, tried its group's bound, settled the
+/// row by that bound (without a read).
+const READ: u8 = 1;
+const TRIED: u8 = 2;
+const SETTLED: u8 = 4;
+
+/// Adds a refresh's [`READ`] / [`TRIED`] / [`SETTLED`] bits to counts of each.
+#[inline]
+fn tally(n: &mut [usize; 3], how: u8) {
+    n[0] += (how & READ != 0) as usize;
+    n[1] += (how & TRIED != 0) as usize;
+    n[2] += (how & SETTLED != 0) as usize;
+}
+
+impl<R: Rows> Refresher<'_, R> {
+    /// Brings the stale row at position `p` up to date: by its group's bound where that brings
+    /// it below `next` (the best key left in the frontier), else exactly, stopping short once
+    /// below `next` (such a row cannot be picked before the row holding `next` is looked at; see
+    /// `refresh_slot`). `key` gets the new score (exact or an upper bound).
+    #[inline]
+    fn refresh(&self, p: usize, slot: &mut Slot, key: &mut f32, next: f32) -> u8 {
+        let (rows, lambda, g) = (self.rows, self.lambda, gidx(self.cand, p));
+        let (q, sel_vecs) = (self.q, self.sel_vecs);
+        let mut how = 0;
+        if let Some(gr) = self.groups {
+            if let Some(ub) = group_ub(gr, rows, sel_vecs, self.sel_inv, lambda, g, p, slot) {
+                how = TRIED;
+                if ub < *key {
+                    *key = ub;
+                    if ub < next {
+                        return how | SETTLED;
+                    }
+                }
+            }
+        }
+        let inv = inv_at(self.inv_norm, p);
+        *key = match self.groups {
+            Some(gr) => {
+                let gi = if gr.by_row { g } else { p } / GROUP;
+                let skip = |j: usize, m: f32| gr.skips(gi, j, m);
+                refresh_slot(rows, g, inv, q, lambda, sel_vecs, slot, next, skip)
+            }
+            None => refresh_slot(rows, g, inv, q, lambda, sel_vecs, slot, next, no_skip),
+        };
+        how | READ
+    }
+}
+
+/// The [`Refresher`] of an [`Engine`]: borrows its fields one by one (not the engine as a whole),
+/// so that its slots and keys stay free for the refresh tasks to split.
+macro_rules! refresher {
+    ($eng:expr) => {
+        Refresher {
+            rows: $eng.rows,
+            q: $eng.q,
+            lambda: $eng.lambda,
+            cand: $eng.cand,
+            sel_vecs: &$eng.sel_vecs,
+            sel_inv: &$eng.sel_inv,
+            groups: $eng.groups.as_ref(),
+            inv_norm: &$eng.sc.inv_norm,
+        }
+    };
+}
+
 impl<'a, R: Rows> Engine<'a, R> {
     /// An engine over `m` positions with fresh (pooled) buffers.
     #[allow(clippy::too_many_arguments)]
@@ -772,6 +856,23 @@ impl<'a, R: Rows> Engine<'a, R> {
     #[inline]
     fn inv(&self, p: usize) -> f32 {
         inv_at(&self.sc.inv_norm, p)
+    }
+
+    /// Counts a lazy refresh step's rows (`n`: rows read, tried and settled, see [`tally`]),
+    /// and drops the group bounds for the rest of the call where they settle few of the rows
+    /// they are tried on (memories whose neighbouring rows are alike but not alike enough, see
+    /// [`GROUP_TRIAL`]): they only decide which rows are read, never a score.
+    fn count(&mut self, n: [usize; 3]) {
+        self.stats.lazy_evals += n[0];
+        self.group_tries += n[1];
+        self.stats.group_settled += n[2];
+        if self.groups.is_some()
+            && self.group_tries >= GROUP_TRIAL
+            && self.stats.group_settled * GROUP_MIN_SETTLED < self.group_tries
+        {
+            self.groups = None;
+            self.stats.groups_dropped = true;
+        }
     }
 
     #[inline]
@@ -1019,50 +1120,18 @@ impl<'a, R: Rows> Engine<'a, R> {
             tasks.push((lo, blk_s, blk_k));
             (slots, keys, start) = (rest_s, rest_k, hi);
         }
-        let (rows, q, lambda, cand) = (self.rows, self.q, self.lambda, self.cand);
-        let (sel_vecs, sel_inv, groups) = (&self.sel_vecs, &self.sel_inv, self.groups.as_ref());
-        let inv_norm = &self.sc.inv_norm;
-        let nsel = sel_vecs.len();
-        // Returns (rows read, rows whose group's bound was tried, the block's best entry); a
-        // row not read was settled by its group's bound.
-        type Out = (usize, usize, usize, Option<Entry>);
+        let (lambda, cand, nsel) = (self.lambda, self.cand, self.sel_vecs.len());
+        let refresher = refresher!(self);
+        // Per block: its rows' counts (see `tally`) and its best entry.
+        type Out = ([usize; 3], Option<Entry>);
         let block = |(lo, slots, keys): &mut (usize, &mut [Slot], &mut [f32])| -> Out {
-            let (mut reads, mut tried, mut settled) = (0, 0, 0);
+            let mut n = [0usize; 3];
             for (o, (slot, key)) in slots.iter_mut().zip(keys.iter_mut()).enumerate() {
-                let p = *lo + o;
-                let g = gidx(cand, p);
                 if *key >= next && *key != f32::NEG_INFINITY && !slot.is_current(lambda, nsel) {
-                    'row: {
-                        if let Some(gr) = groups {
-                            if let Some(ub) =
-                                group_ub(gr, rows, sel_vecs, sel_inv, lambda, g, p, slot)
-                            {
-                                tried += 1;
-                                if ub < *key {
-                                    *key = ub;
-                                    if ub < next {
-                                        settled += 1;
-                                        break 'row;
-                                    }
-                                }
-                            }
-                        }
-                        let inv = inv_at(inv_norm, p);
-                        reads += 1;
-                        *key = match groups {
-                            Some(gr) => {
-                                let gi = if gr.by_row { g } else { p } / GROUP;
-                                let skip = |j: usize, m: f32| gr.skips(gi, j, m);
-                                refresh_slot(rows, g, inv, q, lambda, sel_vecs, slot, next, skip)
-                            }
-                            None => {
-                                refresh_slot(rows, g, inv, q, lambda, sel_vecs, slot, next, no_skip)
-                            }
-                        };
-                    }
+                    tally(&mut n, refresher.refresh(*lo + o, slot, key, next));
                 }
             }
-            (reads, tried, settled, best_entry(keys, *lo, cand))
+            (n, best_entry(keys, *lo, cand))
         };
         let out: Vec<Out> = if tasks.len() < 2 {
             tasks.iter_mut().map(block).collect()
@@ -1070,19 +1139,12 @@ impl<'a, R: Rows> Engine<'a, R> {
             tasks.par_iter_mut().with_min_len(1).map(block).collect()
         };
         let mut bests = Vec::with_capacity(out.len());
-        for (reads, tried, settled, best) in out {
-            self.stats.lazy_evals += reads;
-            self.stats.group_settled += settled;
-            self.group_tries += tried;
+        let mut total = [0usize; 3];
+        for (n, best) in out {
+            total.iter_mut().zip(n).for_each(|(t, c)| *t += c);
             bests.extend(best);
         }
-        if self.groups.is_some()
-            && self.group_tries >= GROUP_TRIAL
-            && self.stats.group_settled * GROUP_MIN_SETTLED < self.group_tries
-        {
-            self.groups = None;
-            self.stats.groups_dropped = true;
-        }
+        self.count(total);
         bests
     }
     /// [`Engine::run_lazy`] on a frontier of rows instead of blocks, for flat frontiers.
@@ -1155,61 +1217,16 @@ impl<'a, R: Rows> Engine<'a, R> {
         self.sc.lists = fr.finish();
     }
 
-    /// Brings the rows at positions `batch` (distinct, stale, unselected) up to date: by their
-    /// group's bound where it brings them below `next` (the best key left in the frontier), else
-    /// exactly, stopping short once below `next` (such a row cannot be picked before the row
-    /// holding `next` is looked at; see `refresh_slot`). Keys get the new scores (exact or upper
-    /// bounds). Sorts `batch`.
-    ///
-    /// Where the group bounds settle few of the rows they are tried on (memories whose
-    /// neighbouring rows are alike but not alike enough, see [`GROUP_TRIAL`]), they are dropped
-    /// for the rest of the call: they only decide which rows are read, never a score.
+    /// Brings the rows at positions `batch` (distinct, stale, unselected) up to date
+    /// ([`Refresher::refresh`], against `next`, the best key left in the frontier), in parallel
+    /// where there are enough of them; `out` gets their new frontier nodes. Sorts `batch`.
     fn refresh_rows(&mut self, batch: &mut [u32], next: f32, out: &mut Vec<Node>) {
         batch.sort_unstable();
-        let (rows, q, lambda, cand) = (self.rows, self.q, self.lambda, self.cand);
-        let (sel_vecs, sel_inv, groups) = (&self.sel_vecs, &self.sel_inv, self.groups.as_ref());
-        let inv_norm = &self.sc.inv_norm;
-        // The row's new frontier node and what it cost: READ, TRIED (its group's bound),
-        // SETTLED (by that bound, without a read).
-        const READ: u8 = 1;
-        const TRIED: u8 = 2;
-        const SETTLED: u8 = 4;
+        let refresher = refresher!(self);
+        let cand = self.cand;
         let one = |p: usize, slot: &mut Slot, key: &mut f32| -> (Node, u8) {
-            let g = gidx(cand, p);
-            let mut how = 0;
-            'row: {
-                if let Some(gr) = groups {
-                    if let Some(ub) = group_ub(gr, rows, sel_vecs, sel_inv, lambda, g, p, slot) {
-                        how = TRIED;
-                        if ub < *key {
-                            *key = ub;
-                            if ub < next {
-                                how |= SETTLED;
-                                break 'row;
-                            }
-                        }
-                    }
-                }
-                let inv = inv_at(inv_norm, p);
-                *key = match groups {
-                    Some(gr) => {
-                        let gi = if gr.by_row { g } else { p } / GROUP;
-                        let skip = |j: usize, m: f32| gr.skips(gi, j, m);
-                        refresh_slot(rows, g, inv, q, lambda, sel_vecs, slot, next, skip)
-                    }
-                    None => refresh_slot(rows, g, inv, q, lambda, sel_vecs, slot, next, no_skip),
-                };
-                how |= READ;
-            }
-            let node = Node {
-                e: Entry {
-                    score: *key,
-                    gidx: g as u32,
-                    pos: p as u32,
-                },
-                seen: if slot.rel_exact { slot.seen } else { NOT_EXACT },
-            };
-            (node, how)
+            let how = refresher.refresh(p, slot, key, next);
+            (Node::new(p, *key, cand, slot), how)
         };
         let mut views = disjoint_mut(&mut self.sc.slots, &mut self.sc.keys, batch);
         let mut done: Vec<(Node, u8)> = Vec::with_capacity(views.len());
@@ -1222,24 +1239,13 @@ impl<'a, R: Rows> Engine<'a, R> {
                 .map(|(p, s, k)| one(*p, s, k))
                 .collect_into_vec(&mut done);
         }
-        let (mut reads, mut tried, mut settled) = (0, 0, 0);
+        let mut n = [0usize; 3];
         out.clear();
         for (node, how) in done {
-            reads += (how & READ != 0) as usize;
-            tried += (how & TRIED != 0) as usize;
-            settled += (how & SETTLED != 0) as usize;
+            tally(&mut n, how);
             out.push(node);
         }
-        self.stats.lazy_evals += reads;
-        self.stats.group_settled += settled;
-        self.group_tries += tried;
-        if self.groups.is_some()
-            && self.group_tries >= GROUP_TRIAL
-            && self.stats.group_settled * GROUP_MIN_SETTLED < self.group_tries
-        {
-            self.groups = None;
-            self.stats.groups_dropped = true;
-        }
+        self.count(n);
     }
 }
 
