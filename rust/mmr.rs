@@ -407,27 +407,38 @@ pub(crate) fn angle_ub(cos: f64, eta: f64) -> f64 {
     (cos - eta).clamp(-1.0, 1.0).acos() + 1e-12
 }
 
-/// A lower bound of the computed similarity of every member of a group of radius `r` to a pick
-/// whose computed cosine to the group's centre is `cos_cp` (see [`Groups`]).
+/// A lower bound of the computed similarity of every member of a group of angular radius `r`
+/// (`cs` = `(cos r, sin r)`) to a pick whose computed cosine to the group's centre is `cos_cp`
+/// (see [`Groups`]): `cos(min(pi, r + t))` for `t = acos(cos_cp - eta_a)`, expanded as
+/// `cos r cos t - sin r sin t` (no `acos` or `cos` per pick; the f64 rounding of the expansion,
+/// a few 1e-16, is inside the 3e-12 margin, which also covers the `acos` margin of `angle_ub`).
 #[inline]
-pub(crate) fn member_sim_lb(cos_cp: f64, r: f64, eta_a: f64, eta_s: f64) -> f32 {
-    let t = r + angle_ub(cos_cp, eta_a);
-    let l = if t >= std::f64::consts::PI {
+pub(crate) fn member_sim_lb(cos_cp: f64, cs: (f64, f64), eta_a: f64, eta_s: f64) -> f32 {
+    let (cos_r, sin_r) = cs;
+    let x = (cos_cp - eta_a).clamp(-1.0, 1.0);
+    // r + acos(x) >= pi exactly when x <= cos(pi - r) = -cos r.
+    let l = if x <= -cos_r {
         -1.0
     } else {
-        t.cos()
+        x * cos_r - (1.0 - x * x).max(0.0).sqrt() * sin_r
     };
-    crate::index::down(l - 1e-12 - eta_s)
+    crate::index::down(l - 3e-12 - eta_s)
 }
 
-/// An upper bound of the computed similarity of every member of a group of radius `r` to a
-/// pick whose computed cosine to the group's centre is `cos_cp`: `cos(max(0, t(c, p) - r))`
-/// plus the margins.
+/// An upper bound of the computed similarity of every member of a group of angular radius `r`
+/// (`cs` = `(cos r, sin r)`) to a pick whose computed cosine to the group's centre is `cos_cp`:
+/// `cos(max(0, a - r))` for `a = acos(cos_cp + eta_a)`, i.e. 1 where `a <= r` and else
+/// `cos a cos r + sin a sin r`, plus the margins (as for [`member_sim_lb`]).
 #[inline]
-pub(crate) fn member_sim_ub(cos_cp: f64, r: f64, eta_a: f64, eta_s: f64) -> f32 {
-    let t = (cos_cp + eta_a).clamp(-1.0, 1.0).acos() - 1e-12 - r;
-    let u = if t <= 0.0 { 1.0 } else { t.cos() };
-    crate::index::up(u + 1e-12 + eta_s)
+pub(crate) fn member_sim_ub(cos_cp: f64, cs: (f64, f64), eta_a: f64, eta_s: f64) -> f32 {
+    let (cos_r, sin_r) = cs;
+    let y = (cos_cp + eta_a).clamp(-1.0, 1.0);
+    let u = if y >= cos_r {
+        1.0
+    } else {
+        y * cos_r + (1.0 - y * y).max(0.0).sqrt() * sin_r
+    };
+    crate::index::up(u + 3e-12 + eta_s)
 }
 
 /// Group bounds (triangle inequality on the sphere).
@@ -450,6 +461,8 @@ pub(crate) struct Groups {
     pub centre: Vec<u32>,
     pub inv_c: Vec<f64>,
     pub radius: Vec<f32>,
+    /// Per group, `(cos r, sin r)` of its radius (for the bounds; unused where there is none).
+    pub cos_sin: Vec<(f64, f64)>,
     /// Per group, kept up to date lazily: how many picks `lb` covers, and (f32 bits) a lower
     /// bound of every member's computed similarity to each of them. Atomics: two blocks being
     /// refreshed in parallel may share a row group (a masked index); both then compute and store
@@ -479,6 +492,17 @@ impl Groups {
             by_row,
             centre,
             inv_c,
+            cos_sin: radius
+                .iter()
+                .map(|&r| {
+                    if r.is_nan() {
+                        (1.0, 0.0)
+                    } else {
+                        (r as f64).sin_cos()
+                    }
+                })
+                .map(|(sin, cos)| (cos, sin))
+                .collect(),
             radius,
             seen: (0..n).map(|_| AtomicU32::new(0)).collect(),
             lb: (0..n)
@@ -542,12 +566,13 @@ fn group_ub<R: Rows>(
     let mut lb = f32::from_bits(gr.lb[gi].load(AtomicOrdering::Relaxed));
     if seen < nsel {
         let c = gr.centre[gi] as usize;
+        let cs = gr.cos_sin[gi];
         for j in seen..nsel {
             let cos = rows.dot_row(c, &sel_vecs[j]) as f64 * gr.inv_c[gi] * sel_inv[j];
-            lb = lb.max(member_sim_lb(cos, r, gr.eta_a, gr.eta_s));
+            lb = lb.max(member_sim_lb(cos, cs, gr.eta_a, gr.eta_s));
             if let Some(ub) = gr.ub.get(j) {
                 ub[gi].store(
-                    member_sim_ub(cos, r, gr.eta_a, gr.eta_s).to_bits(),
+                    member_sim_ub(cos, cs, gr.eta_a, gr.eta_s).to_bits(),
                     AtomicOrdering::Relaxed,
                 );
             }
@@ -1885,6 +1910,71 @@ mod tests {
         }
     }
 
+    /// The acos / cos forms of the group bounds (before they were expanded), as references.
+    /// A lower bound of the computed similarity of every member of a group of radius `r` to a pick
+    /// whose computed cosine to the group's centre is `cos_cp` (see [`Groups`]).
+    #[inline]
+    fn member_sim_lb_acos(cos_cp: f64, r: f64, eta_a: f64, eta_s: f64) -> f32 {
+        let t = r + angle_ub(cos_cp, eta_a);
+        let l = if t >= std::f64::consts::PI {
+            -1.0
+        } else {
+            t.cos()
+        };
+        crate::index::down(l - 1e-12 - eta_s)
+    }
+
+    /// An upper bound of the computed similarity of every member of a group of radius `r` to a
+    /// pick whose computed cosine to the group's centre is `cos_cp`: `cos(max(0, t(c, p) - r))`
+    /// plus the margins.
+    #[inline]
+    fn member_sim_ub_acos(cos_cp: f64, r: f64, eta_a: f64, eta_s: f64) -> f32 {
+        let t = (cos_cp + eta_a).clamp(-1.0, 1.0).acos() - 1e-12 - r;
+        let u = if t <= 0.0 { 1.0 } else { t.cos() };
+        crate::index::up(u + 1e-12 + eta_s)
+    }
+
+    /// The expanded group bounds are the acos / cos forms to within their margins (never above
+    /// the lower bound's, never below the upper bound's by more than 3e-12), over cosines of
+    /// both signs, radii 0 to 1 and the clamps at -1 / 1.
+    #[test]
+    fn expanded_group_bounds_agree_with_the_trigonometric_ones() {
+        let mut next = noise(5);
+        let (eta_a, eta_s) = (
+            4.0 * dot_gamma(768),
+            4.0 * dot_gamma(768) + 3.0 * dot_gamma(768),
+        );
+        for i in 0..200_000 {
+            let cos_cp = match i % 5 {
+                0 => 1.0 - (next() as f64 + 0.5) * 1e-3,
+                1 => -1.0 + (next() as f64 + 0.5) * 1e-3,
+                _ => 2.0 * next() as f64,
+            };
+            let r = match i % 3 {
+                0 => 0.0,
+                _ => (next() as f64 + 0.5) * MAX_RADIUS,
+            };
+            let r = crate::index::up(r) as f64;
+            let (sin, cos) = r.sin_cos();
+            let (lb, lb_ref) = (
+                member_sim_lb(cos_cp, (cos, sin), eta_a, eta_s) as f64,
+                member_sim_lb_acos(cos_cp, r, eta_a, eta_s) as f64,
+            );
+            let (ub, ub_ref) = (
+                member_sim_ub(cos_cp, (cos, sin), eta_a, eta_s) as f64,
+                member_sim_ub_acos(cos_cp, r, eta_a, eta_s) as f64,
+            );
+            assert!(
+                (lb - lb_ref).abs() <= 2e-7 && lb <= lb_ref + 1e-7,
+                "{cos_cp} {r}: {lb} {lb_ref}"
+            );
+            assert!(
+                (ub - ub_ref).abs() <= 2e-7 && ub >= ub_ref - 1e-7,
+                "{cos_cp} {r}: {ub} {ub_ref}"
+            );
+        }
+    }
+
     /// The group bound holds for the similarities the engine computes (`mmr`'s: raw rows, a
     /// normalised pick, times 1/|row|): tight groups (down to exact duplicates), loose ones,
     /// picks inside, near and far from the group, dimensions 1 to 1024.
@@ -1924,7 +2014,8 @@ mod tests {
                     let p: Vec<f32> = raw.iter().map(|v| v * pi).collect();
                     let inv_p = 1.0 / (kernels::dot(&p, &p) as f64).sqrt();
                     let cos_cp = kernels::dot(c, &p) as f64 * inv_c * inv_p;
-                    let lb = member_sim_lb(cos_cp, r, eta, eta + 3.0 * dot_gamma(dim));
+                    let lb =
+                        member_sim_lb(cos_cp, (r.cos(), r.sin()), eta, eta + 3.0 * dot_gamma(dim));
                     for (x, &i) in rows.iter().zip(&inv) {
                         let sim = kernels::dot(x, &p) * i;
                         assert!(lb <= sim, "dim {dim} spread {spread}: {lb} > {sim}");
