@@ -1202,8 +1202,13 @@ impl<'a, R: Rows> Engine<'a, R> {
             let mut pick = None;
             while batch.len() < want {
                 let Some(&top) = fr.heap.peek() else {
-                    // The next bucket joins the heap (the batch may span buckets).
-                    if fr.next_bucket(&self.sc.keys, &self.sc.slots, self.cand) {
+                    // The next bucket joins the heap, or the batch where it fits (the batch may
+                    // span buckets).
+                    let (lambda, nsel) = (self.lambda, self.sel_vecs.len());
+                    let room = want - batch.len();
+                    let direct = Some((&mut batch, room, lambda, nsel));
+                    let (keys, slots) = (&self.sc.keys, &self.sc.slots);
+                    if fr.next_bucket_into(keys, slots, self.cand, direct) {
                         continue;
                     }
                     break;
@@ -1534,6 +1539,20 @@ impl Frontier {
     /// Moves `cur` down to the next non-empty bucket (adding tiers as needed) and heaps its rows;
     /// false when no candidate row is left.
     fn next_bucket(&mut self, keys: &[f32], slots: &[Slot], cand: Option<&[u32]>) -> bool {
+        self.next_bucket_into(keys, slots, cand, None)
+    }
+
+    /// [`Frontier::next_bucket`]; with `direct` = `(batch, room, lambda, nsel)`, a bucket of at
+    /// most `room` rows sends its stale rows straight into `batch` (they would be popped into it
+    /// next: the heap is empty when this is called), saving their heap push and pop; its
+    /// current rows go to the heap.
+    fn next_bucket_into(
+        &mut self,
+        keys: &[f32],
+        slots: &[Slot],
+        cand: Option<&[u32]>,
+        mut direct: Option<(&mut Vec<u32>, usize, f32, usize)>,
+    ) -> bool {
         if self.flat {
             return false;
         }
@@ -1546,8 +1565,21 @@ impl Frontier {
             if self.cur > floor {
                 self.cur -= 1;
                 let rows = self.lists[self.cur].drain(..);
-                self.heap
-                    .extend(rows.map(|p| Node::of(keys, slots, cand, p as usize)));
+                match direct.as_mut() {
+                    Some((batch, room, lambda, nsel)) if rows.len() <= *room => {
+                        for p in rows {
+                            let node = Node::of(keys, slots, cand, p as usize);
+                            if node.is_current(*lambda, *nsel) {
+                                self.heap.push(node);
+                            } else {
+                                batch.push(p);
+                            }
+                        }
+                    }
+                    _ => self
+                        .heap
+                        .extend(rows.map(|p| Node::of(keys, slots, cand, p as usize))),
+                }
                 return true;
             }
             let added = if self.tier_lo == NTIER_BINS {
