@@ -461,7 +461,7 @@ pub(crate) struct Groups {
     pub centre: Vec<u32>,
     pub inv_c: Vec<f64>,
     pub radius: Vec<f32>,
-    /// Per group, `(cos r, sin r)` of its radius (for the bounds; unused where there is none).
+    /// Per group, `(cos r, sin r)` of its radius (NaN where the radius is, and then unused).
     pub cos_sin: Vec<(f64, f64)>,
     /// Per group, kept up to date lazily: how many picks `lb` covers, and (f32 bits) a lower
     /// bound of every member's computed similarity to each of them. Atomics: two blocks being
@@ -495,13 +495,9 @@ impl Groups {
             cos_sin: radius
                 .iter()
                 .map(|&r| {
-                    if r.is_nan() {
-                        (1.0, 0.0)
-                    } else {
-                        (r as f64).sin_cos()
-                    }
+                    let (sin, cos) = (r as f64).sin_cos();
+                    (cos, sin)
                 })
-                .map(|(sin, cos)| (cos, sin))
                 .collect(),
             radius,
             seen: (0..n).map(|_| AtomicU32::new(0)).collect(),
@@ -1172,6 +1168,7 @@ impl<'a, R: Rows> Engine<'a, R> {
         self.count(total);
         bests
     }
+
     /// [`Engine::run_lazy`] on a frontier of rows instead of blocks, for flat frontiers.
     ///
     /// The frontier is a bucket queue of rows by key (see [`Frontier`]): rows sit in fine buckets
@@ -1942,10 +1939,7 @@ mod tests {
         }
     }
 
-    /// The acos / cos forms of the group bounds (before they were expanded), as references.
-    /// A lower bound of the computed similarity of every member of a group of radius `r` to a pick
-    /// whose computed cosine to the group's centre is `cos_cp` (see [`Groups`]).
-    #[inline]
+    /// [`member_sim_lb`] in its acos / cos form (before the expansion), as the reference.
     fn member_sim_lb_acos(cos_cp: f64, r: f64, eta_a: f64, eta_s: f64) -> f32 {
         let t = r + angle_ub(cos_cp, eta_a);
         let l = if t >= std::f64::consts::PI {
@@ -1956,19 +1950,16 @@ mod tests {
         crate::index::down(l - 1e-12 - eta_s)
     }
 
-    /// An upper bound of the computed similarity of every member of a group of radius `r` to a
-    /// pick whose computed cosine to the group's centre is `cos_cp`: `cos(max(0, t(c, p) - r))`
-    /// plus the margins.
-    #[inline]
+    /// [`member_sim_ub`] in its acos / cos form, as the reference.
     fn member_sim_ub_acos(cos_cp: f64, r: f64, eta_a: f64, eta_s: f64) -> f32 {
         let t = (cos_cp + eta_a).clamp(-1.0, 1.0).acos() - 1e-12 - r;
         let u = if t <= 0.0 { 1.0 } else { t.cos() };
         crate::index::up(u + 1e-12 + eta_s)
     }
 
-    /// The expanded group bounds are the acos / cos forms to within their margins (never above
-    /// the lower bound's, never below the upper bound's by more than 3e-12), over cosines of
-    /// both signs, radii 0 to 1 and the clamps at -1 / 1.
+    /// The expanded group bounds equal the acos / cos forms to within f32 rounding (2e-7; the
+    /// lower bound never more than 1e-7 above its reference, the upper never more than 1e-7
+    /// below), over cosines of both signs, radii 0 to 1 and the clamps at -1 / 1.
     #[test]
     fn expanded_group_bounds_agree_with_the_trigonometric_ones() {
         let mut next = noise(5);
