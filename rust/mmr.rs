@@ -28,6 +28,13 @@
 //!   within a few hundredths at 1M episodic rows and k = 50, or clustered memories), the call
 //!   hands over to a frontier of rows (a bucket queue by key, the best buckets in a heap), whose
 //!   bookkeeping is per row refreshed instead of per block popped.
+//! * **Sweeps.** A step whose frontier has already read a share of the rows (1/64, at most 4096)
+//!   with its top still stale is finished by one streaming pass instead ([`Engine::sweep`]): the
+//!   rows in order of position, each stale one whose key reaches the best exact score found so far
+//!   brought up to date, the others left as they are (below the pick); then the frontier is
+//!   rebuilt from the keys. Where a step must look at most rows (masked near-duplicates whose
+//!   scores are bunched within a few hundredths: the sampler's scenario D), the rows come in order
+//!   and in parallel instead of one frontier batch after another.
 //! * **Group bounds** ([`Groups`]), for the episodes of near-duplicate frames a robot's memory is
 //!   made of: rows come in groups of 32 (positions for `mmr`, set up in the refresh pass from
 //!   the same read of each row; rows for a `MemoryIndex`, at build) with a centre and an angular
@@ -896,6 +903,13 @@ impl<'a, R: Rows> Engine<'a, R> {
         }
     }
 
+    /// Whether a step that has read `reads` rows on the frontier, its top still stale, is
+    /// better finished by a sweep (see [`SWEEP_SHARE`]).
+    #[inline]
+    fn sweep_due(&self, reads: usize) -> bool {
+        reads > (self.sc.keys.len() / SWEEP_SHARE).min(SWEEP_READS)
+    }
+
     #[inline]
     fn is_current(&self, p: usize) -> bool {
         self.sc.slots[p].is_current(self.lambda, self.sel_vecs.len())
@@ -1048,19 +1062,17 @@ impl<'a, R: Rows> Engine<'a, R> {
     ///
     /// Where the frontier turns flat (a window of [`HANDOVER_POPS`] pops brought fewer than
     /// [`HANDOVER_ROWS_PER_POP`] rows each up to date), the rest of the call runs on the row
-    /// frontier ([`Engine::run_lazy_rows`]), from the same keys and slots.
+    /// frontier ([`Engine::run_lazy_rows`]), from the same keys and slots. On either frontier, a
+    /// step that has read more rows than [`Engine::sweep_due`] allows, its top still stale, is
+    /// finished by a sweep ([`Engine::sweep`]) and the frontier rebuilt.
     pub fn run_lazy(&mut self) {
-        let nb = self.sc.keys.len().div_ceil(BLOCK);
-        let (keys, cand) = (&self.sc.keys, self.cand);
-        let blocks: Vec<Entry> = (0..nb)
-            .into_par_iter()
-            .filter_map(|b| block_best(keys, cand, b))
-            .collect();
-        let mut heap = BinaryHeap::from(blocks);
+        let mut heap = self.block_heap();
         let mut batch: Vec<usize> = Vec::new();
         let mut want = 1usize;
         // Blocks popped and rows they brought up to date (read or settled), for the hand-over.
         let (mut popped, mut refreshed) = (0usize, 0usize);
+        // Rows read in this step and the best exact score found, for the sweep.
+        let (mut step_rows, mut step_low) = (0usize, f32::NEG_INFINITY);
         while self.out.indices.len() < self.k {
             batch.clear();
             let mut pick = None;
@@ -1088,17 +1100,34 @@ impl<'a, R: Rows> Engine<'a, R> {
                 let p = top.pos as usize;
                 self.select(p, top.score);
                 heap.extend(self.block_best(p / BLOCK));
-                want = 1;
+                (want, step_rows, step_low) = (1, 0, f32::NEG_INFINITY);
                 continue;
             }
             if batch.is_empty() {
                 break;
             }
+            if self.sweep_due(step_rows) {
+                let Some(top) = self.sweep(step_low) else {
+                    break;
+                };
+                self.select(top.pos as usize, top.score);
+                heap = self.block_heap();
+                (want, step_rows, step_low) = (1, 0, f32::NEG_INFINITY);
+                continue;
+            }
             let next = heap.peek().map_or(f32::NEG_INFINITY, |e| e.score);
             let (before, settled) = (self.stats.lazy_evals, self.stats.group_settled);
-            heap.extend(self.refresh_blocks(&mut batch, next));
+            let fresh = self.refresh_blocks(&mut batch, next);
+            for e in &fresh {
+                if self.is_current(e.pos as usize) {
+                    step_low = step_low.max(e.score);
+                }
+            }
+            heap.extend(fresh);
+            let rows = self.stats.lazy_evals - before + self.stats.group_settled - settled;
             popped += batch.len();
-            refreshed += self.stats.lazy_evals - before + self.stats.group_settled - settled;
+            refreshed += rows;
+            step_rows += self.stats.lazy_evals - before;
             if popped >= HANDOVER_POPS {
                 if refreshed < HANDOVER_ROWS_PER_POP * popped {
                     // A flat frontier: hand the rest of the call to the row frontier.
@@ -1110,6 +1139,17 @@ impl<'a, R: Rows> Engine<'a, R> {
             }
             want = (want * 2).min(MAX_BATCH_ROWS);
         }
+    }
+
+    /// The block frontier of the current keys: each block's best entry, in a max-heap.
+    fn block_heap(&self) -> BinaryHeap<Entry> {
+        let nb = self.sc.keys.len().div_ceil(BLOCK);
+        let (keys, cand) = (&self.sc.keys, self.cand);
+        let blocks: Vec<Entry> = (0..nb)
+            .into_par_iter()
+            .filter_map(|b| block_best(keys, cand, b))
+            .collect();
+        BinaryHeap::from(blocks)
     }
 
     /// Brings the rows of `blocks` (distinct block numbers) whose keys reach `next` (the best
@@ -1191,6 +1231,7 @@ impl<'a, R: Rows> Engine<'a, R> {
         let mut want = 1usize;
         let mut batch: Vec<u32> = Vec::new();
         let mut fresh: Vec<Node> = Vec::new();
+        let (mut step_rows, mut step_low) = (0usize, f32::NEG_INFINITY);
         'picks: while self.out.indices.len() < self.k {
             if fr.heap.is_empty() && !fr.next_bucket(&self.sc.keys, &self.sc.slots, self.cand) {
                 break 'picks;
@@ -1222,7 +1263,19 @@ impl<'a, R: Rows> Engine<'a, R> {
             if let Some(top) = pick {
                 fr.heap.pop();
                 self.select(top.pos as usize, top.score);
-                want = 1;
+                (want, step_rows, step_low) = (1, 0, f32::NEG_INFINITY);
+                continue;
+            }
+            if self.sweep_due(step_rows) {
+                self.sc.lists = fr.finish();
+                self.stats.row_sweeps += 1;
+                let Some(top) = self.sweep(step_low) else {
+                    return;
+                };
+                self.select(top.pos as usize, top.score);
+                let lists = std::mem::take(&mut self.sc.lists);
+                fr = Frontier::new(&self.sc.keys, &self.sc.slots, self.cand, lists);
+                (want, step_rows, step_low) = (1, 0, f32::NEG_INFINITY);
                 continue;
             }
             // The best key left: the heap's top, else at most the bucket's floor.
@@ -1231,7 +1284,14 @@ impl<'a, R: Rows> Engine<'a, R> {
                 None if fr.flat => f32::NEG_INFINITY,
                 None => bucket_floor(fr.cur),
             };
+            let before = self.stats.lazy_evals;
             self.refresh_rows(&mut batch, next, &mut fresh);
+            step_rows += self.stats.lazy_evals - before;
+            for node in &fresh {
+                if node.is_current(self.lambda, self.sel_vecs.len()) {
+                    step_low = step_low.max(node.e.score);
+                }
+            }
             for &node in &fresh {
                 if fr.flat || bucket_of(node.e.score) >= fr.cur {
                     fr.heap.push(node);
@@ -1242,6 +1302,71 @@ impl<'a, R: Rows> Engine<'a, R> {
             want = (want * 2).min(MAX_BATCH_ROWS);
         }
         self.sc.lists = fr.finish();
+    }
+
+    /// One streaming pass that settles the current step where the lazy frontier would refresh a
+    /// large share of the rows one batch at a time: every unselected row is visited in order of
+    /// position; a stale row whose key reaches the best exact score found so far (a lower bound
+    /// on this step's pick) is brought up to date against it ([`Refresher::refresh`], group
+    /// bounds included), others are left stale (their keys are below the pick's score). Returns
+    /// the exact argmax (ties to the lowest row id): every row left stale ends with its key below
+    /// the best exact score. Keys change in bulk, so the caller rebuilds its frontier.
+    fn sweep(&mut self, lower: f32) -> Option<Entry> {
+        let (lambda, cand, nsel) = (self.lambda, self.cand, self.sel_vecs.len());
+        let per_task = chunk_rows(self.sc.slots.len());
+        let lower = AtomicU32::new(key_ord(lower));
+        let refresher = refresher!(self);
+        type Out = (Option<Entry>, [usize; 3]);
+        let (best, n) = self
+            .sc
+            .slots
+            .par_chunks_mut(per_task)
+            .zip(self.sc.keys.par_chunks_mut(per_task))
+            .enumerate()
+            .map(|(c, (slots, keys))| -> Out {
+                let mut best: Option<Entry> = None;
+                let mut n = [0usize; 3];
+                let mut low = f32::NEG_INFINITY;
+                for (o, (slot, key)) in slots.iter_mut().zip(keys.iter_mut()).enumerate() {
+                    if o % SWEEP_SYNC == 0 {
+                        low = low.max(ord_key(lower.load(AtomicOrdering::Relaxed)));
+                    }
+                    // Below the best exact score: not this step's pick, current or not (the
+                    // slot is not touched).
+                    if *key < low || *key == f32::NEG_INFINITY || slot.selected {
+                        continue;
+                    }
+                    let p = c * per_task + o;
+                    if !slot.is_current(lambda, nsel) {
+                        tally(&mut n, refresher.refresh(p, slot, key, low));
+                        if !slot.is_current(lambda, nsel) {
+                            continue;
+                        }
+                    }
+                    if *key > low {
+                        low = *key;
+                        lower.fetch_max(key_ord(low), AtomicOrdering::Relaxed);
+                    }
+                    best = best.max(Some(Entry {
+                        score: *key,
+                        gidx: gidx(cand, p) as u32,
+                        pos: p as u32,
+                    }));
+                }
+                (best, n)
+            })
+            .reduce(
+                || (None, [0; 3]),
+                |a, b| {
+                    (
+                        a.0.max(b.0),
+                        [a.1[0] + b.1[0], a.1[1] + b.1[1], a.1[2] + b.1[2]],
+                    )
+                },
+            );
+        self.count(n);
+        self.stats.sweeps += 1;
+        best
     }
 
     /// Brings the rows at positions `batch` (distinct, stale, unselected) up to date
@@ -1304,6 +1429,21 @@ pub(crate) const BLOCK: usize = 32;
 /// clustered memories ~1.0 (pick 9, ~26 % faster).
 const HANDOVER_POPS: usize = 4096;
 const HANDOVER_ROWS_PER_POP: usize = 3;
+
+/// A step (the search for one pick) whose frontier has read more than one row in
+/// [`SWEEP_SHARE`] of the candidates, or more than [`SWEEP_READS`] rows, its top still stale, is
+/// settled by one streaming sweep ([`Engine::sweep`]) instead. A lazy read costs a scattered
+/// row and the frontier's bookkeeping (~250 ns on the masked near-duplicates of scenario D at
+/// 75k rows, up to ~1-2 us with group catch-ups at 1M rows), a sweep one look at every key
+/// (~1 ns each) plus a streaming read of the rows it cannot rule out; the share is for memories
+/// whose scratch stays in cache, the cap for those whose lazy reads miss it. Measured (`mmr`,
+/// k = 10 and 50, benches/results/mmr_sweep_18h.txt): scenario D 75k rows, k = 10, ~2x faster
+/// at shares 64-256 than without sweeps (no gain at 8); 200k episodic rows, k = 50, unchanged at
+/// 64, ~10 % slower at 128-256; 1M episodic rows, k = 50, ~10-30 % faster at 128-256.
+const SWEEP_SHARE: usize = 64;
+const SWEEP_READS: usize = 4096;
+/// Rows between two reads of the sweep's shared lower bound.
+const SWEEP_SYNC: usize = 64;
 
 /// See [`Engine::block_best`].
 fn block_best(keys: &[f32], cand: Option<&[u32]>, b: usize) -> Option<Entry> {
@@ -1620,6 +1760,10 @@ pub struct Stats {
     pub groups_dropped: bool,
     /// Whether the lazy phase handed over from the block frontier to the row frontier.
     pub row_frontier: bool,
+    /// Steps settled by a streaming sweep ([`Engine::sweep`]) instead of the frontier ...
+    pub sweeps: usize,
+    /// ... of them after the hand-over to the row frontier.
+    pub row_sweeps: usize,
 }
 
 /// [`mmr`] plus its [`Stats`].

@@ -610,3 +610,72 @@ fn dropped_group_bounds_keep_the_picks() {
         }
     }
 }
+
+/// Steps settled by a streaming sweep instead of the lazy frontier (a step whose frontier has
+/// read a share of the candidates with its top still stale): on the masked near-duplicates of
+/// scenario D (every row's score bunched within a few hundredths, so that a step must look at
+/// most rows), with exact duplicates (equal scores: ties to the lowest row id), and on episodes
+/// (the sweep goes through the group bounds). Sweeps happen on the block frontier and after the
+/// hand-over to the row frontier, for `mmr` and the f32 index, and the picks are the textbook
+/// greedy's.
+#[test]
+fn sweeps_match_reference() {
+    let (n, dim) = (20_000, 48);
+    let (mut e, which) = near_duplicates_shuffled(n, dim, 400, 0, 13);
+    // Every fifth row an exact copy of the one before it.
+    for i in (5..n).step_by(5) {
+        e.copy_within((i - 1) * dim..i * dim, i * dim);
+    }
+    let other: Vec<usize> = (0..n).filter(|&i| which[i] % 4 != 1).collect();
+    let ep = episodic(n, dim, 0.01, 250, 8, 7, 3);
+    let ep_other: Vec<usize> = (0..n).filter(|i| (i / 250) % 3 != 1).collect();
+    let mut r = Rng(11);
+    // Per memory: calls that swept, swept on the row frontier, swept with group bounds settling.
+    let mut swept = [[0usize; 3]; 2];
+    for (mi, (e, cands)) in [(&e, &other), (&ep, &ep_other)].into_iter().enumerate() {
+        let c64: Vec<i64> = cands.iter().map(|&i| i as i64).collect();
+        let idx = MemoryIndex::new(e, n, dim, Metric::Cosine, DType::F32).unwrap();
+        for qi in 0..3 {
+            let at = (qi * 7001 + 17) % n;
+            let mut q = e[at * dim..(at + 1) * dim].to_vec();
+            q.iter_mut().for_each(|x| *x += 0.05 * r.next());
+            for (lambda, k) in [(0.5f32, 10usize), (0.5, 40), (0.3, 25)] {
+                let want = reference_fast(e, dim, &q, k, lambda as f64, cands);
+                for (mask, c) in [(true, Some(&c64[..])), (false, None)] {
+                    let want_all;
+                    let want = if mask {
+                        &want
+                    } else {
+                        let all: Vec<usize> = (0..n).collect();
+                        want_all = reference_fast(e, dim, &q, k, lambda as f64, &all);
+                        &want_all
+                    };
+                    let ctx = format!("memory {mi} q{qi} lambda {lambda} k {k} mask {mask}");
+                    let (got, st) =
+                        mmr_with_stats(e, n, dim, &q, k, lambda, c, Metric::Cosine).unwrap();
+                    assert_matches(&got.indices, &got.scores, want, 1e-5, &ctx);
+                    let (got2, st2) = idx.mmr_with_stats(&q, k, lambda, c).unwrap();
+                    assert_matches(
+                        &got2.indices,
+                        &got2.scores,
+                        want,
+                        1e-5,
+                        &format!("{ctx} idx"),
+                    );
+                    for st in [st, st2] {
+                        if st.sweeps > 0 {
+                            swept[mi][0] += 1;
+                            swept[mi][1] += (st.row_sweeps > 0) as usize;
+                            swept[mi][2] += (st.group_settled > 0) as usize;
+                        }
+                    }
+                }
+            }
+        }
+    }
+    assert!(
+        swept[0][0] > 0 && swept[0][1] > 0,
+        "near-duplicates: {swept:?}"
+    );
+    assert!(swept[1][0] > 0 && swept[1][2] > 0, "episodes: {swept:?}");
+}
