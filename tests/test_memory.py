@@ -644,6 +644,22 @@ def test_filter_values_given_as_one_string(mem):
         Filter(sources=5.0)
 
 
+def test_filter_masks_for_any_number_of_values(mem):
+    # A few values are compared one by one, more go through np.isin: the same masks either way.
+    recs = list(mem.records())
+    rooms = np.array([r.room for r in recs])
+    episodes = np.array([r.episode for r in recs])
+    names = [f"ep{i}" for i in range(6)] + ["nowhere"]
+    for n in range(len(names) + 1):
+        chosen = tuple(names[:n][::-1])
+        np.testing.assert_array_equal(Filter(exclude_episodes=chosen).mask(mem),
+                                      ~np.isin(episodes, chosen), err_msg=str(chosen))
+    for chosen in [("room1",), ("room0", "room2"), ("room2", "nowhere", "room0", "room1")]:
+        np.testing.assert_array_equal(Filter(rooms=chosen).mask(mem), np.isin(rooms, chosen))
+        np.testing.assert_array_equal(Filter(exclude_rooms=chosen).mask(mem),
+                                      ~np.isin(rooms, chosen))
+
+
 def test_sampler_edge_cases(tmp_path, mem):
     s = Sampler(mem, FixedEmbedder(), k=30, lambda_=0.5)
     qv = np.arange(1, 9, dtype=np.float32)

@@ -68,7 +68,14 @@ class Filter:
         def isin(col: str, values: Sequence[str]) -> npt.NDArray[np.bool_]:
             codes = memory.codes(col)
             wanted = [codes[v] for v in values if v in codes]
-            return np.isin(np.asarray(memory.column(col)), wanted)
+            column = np.asarray(memory.column(col))
+            if len(wanted) > 4:
+                return np.isin(column, wanted)
+            # A few values (a room, a source): comparisons, ~10x faster than np.isin's sort.
+            hit = np.zeros(n, dtype=bool)
+            for code in wanted:
+                hit |= column == code
+            return hit
 
         if self.setting is not None:
             out &= isin("setting", [self.setting])
