@@ -1,6 +1,6 @@
 """Experiential memory at scale: build, open time, sampler latency (k = 10).
 
-    python benches/memory_bench.py [--n 100000] [--base 2000] [--out /tmp/s2p-mem-bench]
+    python benches/memory_bench.py [--n 100000] [--base 2000] [--seed 0] [--out /tmp/s2p-mem-bench]
 
 Vectors are the offline embedder's (``ClassicalEmbedder``, the fallback descriptor, dim 426):
 ``--base`` synthetic CCTV frames (4 rooms) are embedded for real, each stored as its image, and
@@ -45,13 +45,15 @@ def main() -> None:
     p.add_argument("--base", type=int, default=400)
     p.add_argument("--out", type=Path, default=Path("/tmp/s2p-mem-bench"))
     p.add_argument("--queries", type=int, default=50)
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the base frames (scenes), the records' noise and the queries")
     a = p.parse_args()
     emb = ClassicalEmbedder()
-    rng = np.random.default_rng(0)
+    rng = np.random.default_rng(a.seed)
 
     t = time.perf_counter()
     per = max(1, a.base // 4)
-    frames = [f for f in generate_frames(per, 0, rooms=4, cameras=1, width=320, height=240)]
+    frames = [f for f in generate_frames(per, a.seed, rooms=4, cameras=1, width=320, height=240)]
     t_render = time.perf_counter() - t
     t = time.perf_counter()
     base = emb.embed([f.image for f in frames])
