@@ -1438,7 +1438,7 @@ const HANDOVER_ROWS_PER_POP: usize = 3;
 /// (~1 ns each) plus a streaming read of the rows it cannot rule out; the share is for memories
 /// whose scratch stays in cache, the cap for those whose lazy reads miss it. Measured (`mmr`,
 /// k = 10 and 50, benches/results/mmr_sweep_18h.txt): scenario D 75k rows, k = 10, ~2x faster
-/// at shares 64-256 than without sweeps (no gain at 8); 200k episodic rows, k = 50, unchanged at
+/// at shares 64-256 than without sweeps (less at 8); 200k episodic rows, k = 50, unchanged at
 /// 64, ~10 % slower at 128-256; 1M episodic rows, k = 50, ~10-30 % faster at 128-256.
 const SWEEP_SHARE: usize = 64;
 const SWEEP_READS: usize = 4096;
