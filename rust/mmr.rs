@@ -31,8 +31,8 @@
 //! * **Sweeps.** A step whose frontier has already read a share of the rows (1/64, at most 4096)
 //!   with its top still stale is finished by one streaming pass instead ([`Engine::sweep`]): the
 //!   rows in order of position, each stale one whose key reaches the best exact score found so far
-//!   brought up to date, the others left as they are (below the pick); then the frontier is
-//!   rebuilt from the keys. Where a step must look at most rows (masked near-duplicates whose
+//!   brought up to date, the others left as they are (below the pick); then the block frontier
+//!   is rebuilt from the keys, or the row frontier's heap requeued by them. Where a step must look at most rows (masked near-duplicates whose
 //!   scores are bunched within a few hundredths: the sampler's scenario D), the rows come in order
 //!   and in parallel instead of one frontier batch after another.
 //! * **Group bounds** ([`Groups`]), for the episodes of near-duplicate frames a robot's memory is
@@ -1064,7 +1064,9 @@ impl<'a, R: Rows> Engine<'a, R> {
     /// [`HANDOVER_ROWS_PER_POP`] rows each up to date), the rest of the call runs on the row
     /// frontier ([`Engine::run_lazy_rows`]), from the same keys and slots. On either frontier, a
     /// step that has read more rows than [`Engine::sweep_due`] allows, its top still stale, is
-    /// finished by a sweep ([`Engine::sweep`]) and the frontier rebuilt.
+    /// finished by a sweep ([`Engine::sweep`]); the block frontier is then rebuilt, the row
+    /// frontier requeued ([`Frontier::requeue`]: rebuilding it cost ~4 ms a sweep at 1M rows,
+    /// its histogram and first tiers scanning every key again).
     pub fn run_lazy(&mut self) {
         let mut heap = self.block_heap();
         let mut batch: Vec<usize> = Vec::new();
@@ -1267,14 +1269,12 @@ impl<'a, R: Rows> Engine<'a, R> {
                 continue;
             }
             if self.sweep_due(step_rows) {
-                self.sc.lists = fr.finish();
                 self.stats.row_sweeps += 1;
                 let Some(top) = self.sweep(step_low) else {
-                    return;
+                    break 'picks;
                 };
                 self.select(top.pos as usize, top.score);
-                let lists = std::mem::take(&mut self.sc.lists);
-                fr = Frontier::new(&self.sc.keys, &self.sc.slots, self.cand, lists);
+                fr.requeue(&self.sc.keys, &self.sc.slots, self.cand, &batch);
                 (want, step_rows, step_low) = (1, 0, f32::NEG_INFINITY);
                 continue;
             }
@@ -1310,7 +1310,8 @@ impl<'a, R: Rows> Engine<'a, R> {
     /// on this step's pick) is brought up to date against it ([`Refresher::refresh`], group
     /// bounds included), others are left stale (their keys are below the pick's score). Returns
     /// the exact argmax (ties to the lowest row id): every row left stale ends with its key below
-    /// the best exact score. Keys change in bulk, so the caller rebuilds its frontier.
+    /// the best exact score. Keys change in bulk (they only fall), so the caller brings its
+    /// frontier up to date.
     fn sweep(&mut self, lower: f32) -> Option<Entry> {
         let (lambda, cand, nsel) = (self.lambda, self.cand, self.sel_vecs.len());
         let per_task = chunk_rows(self.sc.slots.len());
@@ -1626,6 +1627,26 @@ impl Frontier {
         self.lists
     }
 
+    /// After a sweep (keys lowered in bulk, one row picked): the rows of the heap and `popped`
+    /// (rows taken from it for a batch) go back by their current keys, into the heap where
+    /// their bucket is `cur` or above, else into their bucket's list. Rows waiting in a list keep
+    /// their place: their keys only fell, so they are still below `cur`, and they move on to
+    /// their own bucket when theirs is reached ([`Frontier::next_bucket_into`]).
+    fn requeue(&mut self, keys: &[f32], slots: &[Slot], cand: Option<&[u32]>, popped: &[u32]) {
+        let heap = std::mem::take(&mut self.heap).into_vec();
+        for p in heap.iter().map(|n| n.e.pos).chain(popped.iter().copied()) {
+            let (k, s) = (keys[p as usize], &slots[p as usize]);
+            if s.selected {
+                continue;
+            }
+            if self.flat || bucket_of(k) >= self.cur {
+                self.heap.push(Node::of(keys, slots, cand, p as usize));
+            } else {
+                self.push(p, k);
+            }
+        }
+    }
+
     /// Puts row `p` (key `key`) into its bucket's list.
     #[inline]
     fn push(&mut self, p: u32, key: f32) {
@@ -1701,22 +1722,32 @@ impl Frontier {
             }
             if self.cur > floor {
                 self.cur -= 1;
-                let rows = self.lists[self.cur].drain(..);
-                match direct.as_mut() {
-                    Some((batch, room, lambda, nsel)) if rows.len() <= *room => {
-                        for p in rows {
-                            let node = Node::of(keys, slots, cand, p as usize);
-                            if node.is_current(*lambda, *nsel) {
-                                self.heap.push(node);
-                            } else {
-                                batch.push(p);
-                            }
-                        }
+                let cur = self.cur;
+                let mut rows = std::mem::take(&mut self.lists[cur]);
+                let to_batch = direct.as_ref().is_some_and(|d| rows.len() <= d.1);
+                for &p in &rows {
+                    let (k, s) = (keys[p as usize], &slots[p as usize]);
+                    if s.selected {
+                        // Picked by a sweep while it waited here.
+                        continue;
                     }
-                    _ => self
-                        .heap
-                        .extend(rows.map(|p| Node::of(keys, slots, cand, p as usize))),
+                    if bucket_of(k) < cur {
+                        // Lowered by a sweep while it waited here: on to its own bucket.
+                        self.push(p, k);
+                        continue;
+                    }
+                    let node = Node::of(keys, slots, cand, p as usize);
+                    match direct.as_mut() {
+                        Some((batch, _, lambda, nsel))
+                            if to_batch && !node.is_current(*lambda, *nsel) =>
+                        {
+                            batch.push(p)
+                        }
+                        _ => self.heap.push(node),
+                    }
                 }
+                rows.clear();
+                self.lists[cur] = rows;
                 return true;
             }
             let added = if self.tier_lo == NTIER_BINS {

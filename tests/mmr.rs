@@ -679,3 +679,48 @@ fn sweeps_match_reference() {
     );
     assert!(swept[1][0] > 0 && swept[1][2] > 0, "episodes: {swept:?}");
 }
+
+/// Every candidate picked (k above the number of candidates; 12k rows: the row frontier in bucket
+/// mode, 6k: one heap), with sweeps on the row frontier: each row exactly once, the first picks
+/// the reference's. A row a sweep picks while it waits in a bucket list or in the heap must
+/// never come back.
+#[test]
+fn sweeps_to_the_last_candidate_pick_each_row_once() {
+    for n in [12_000, 6_000] {
+        sweeps_pick_each_row_once(n);
+    }
+}
+
+fn sweeps_pick_each_row_once(n: usize) {
+    let dim = 24;
+    let (e, which) = near_duplicates_shuffled(n, dim, 300, 0, 21);
+    let other: Vec<usize> = (0..n).filter(|&i| which[i] % 5 != 2).collect();
+    let c64: Vec<i64> = other.iter().map(|&i| i as i64).collect();
+    let q = e[(n / 2) * dim..(n / 2 + 1) * dim].to_vec();
+    let want = reference_fast(&e, dim, &q, 200, 0.5, &other);
+    let idx = MemoryIndex::new(&e, n, dim, Metric::Cosine, DType::F32).unwrap();
+    // More picks asked for than there are candidates: the call ends when none is left.
+    let k = other.len() + 3;
+    let mut swept_rows = 0;
+    for (name, (got, st)) in [
+        (
+            "mmr",
+            mmr_with_stats(&e, n, dim, &q, k, 0.5, Some(&c64), Metric::Cosine).unwrap(),
+        ),
+        ("index", idx.mmr_with_stats(&q, k, 0.5, Some(&c64)).unwrap()),
+    ] {
+        let mut seen = vec![false; n];
+        for &g in &got.indices {
+            assert!(!seen[g as usize], "n {n} {name}: row {g} picked twice");
+            seen[g as usize] = true;
+        }
+        assert_eq!(got.indices.len(), other.len(), "n {n} {name}");
+        assert!(
+            other.iter().all(|&i| seen[i]),
+            "n {n} {name}: a candidate missed"
+        );
+        assert_matches(&got.indices[..200], &got.scores[..200], &want, 1e-5, name);
+        swept_rows += st.row_sweeps;
+    }
+    assert!(swept_rows > 0, "n {n}: no sweep on the row frontier");
+}
