@@ -1541,9 +1541,11 @@ fn bucket_floor(b: usize) -> f32 {
 ///
 /// Keys only fall (a refresh lowers a stale upper bound or keeps it), so `cur` only moves down,
 /// scanned once per call. The rows of buckets `cur` and above are in `heap` (by key, ties to the
-/// lowest row id), the others in `lists` by bucket. Rows join in tiers of the coarse histogram
-/// `hist`, best keys first: rows of tier bins below `tier_lo` have not joined yet (their keys
-/// are unchanged since the histogram, all below the tier's floor bucket).
+/// lowest row id), the others in `lists` by bucket (a sweep may lower the key of a row waiting in
+/// a list, or pick it: it moves on, or is dropped, when that list is drained). Rows join in tiers
+/// of the coarse histogram `hist`, best keys first: rows of tier bins below `tier_lo` have not
+/// joined yet (their keys, unchanged since the histogram or lowered by a sweep, are all below the
+/// tier's floor bucket).
 struct Frontier {
     lists: Vec<Vec<u32>>,
     /// Buckets that may hold rows (to empty them at the end).
