@@ -55,13 +55,14 @@ def main() -> None:
     ap.add_argument("--k", type=int, default=10)
     ap.add_argument("--lam", type=float, default=0.5)
     ap.add_argument("--repeat", type=int, default=25, help="alternating calls per build")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the memories and queries")
     ap.add_argument("--no-langchain", action="store_true")
     a = ap.parse_args()
     old = load_build(a.old)
     lc = None if a.no_langchain else langchain_mmr()
-    memories = {"clustered": clustered_unit_vectors(a.n, a.d),
-                "episodes-0.03": episodic_unit_vectors(a.n, a.d, step=0.03),
-                "episodes-0.01": episodic_unit_vectors(a.n, a.d, step=0.01)}
+    memories = {"clustered": clustered_unit_vectors(a.n, a.d, seed=a.seed),
+                "episodes-0.03": episodic_unit_vectors(a.n, a.d, step=0.03, seed=a.seed),
+                "episodes-0.01": episodic_unit_vectors(a.n, a.d, step=0.01, seed=a.seed)}
     print(f"N = {a.n}, d = {a.d}, k = {a.k}, lambda = {a.lam}; best and median of {a.repeat} "
           "alternating calls")
     for name, (e, q) in memories.items():

@@ -115,11 +115,11 @@ def retrieval_demo_memory(n: int, d: int, seed: int = 0) -> tuple[np.ndarray, np
     return e, (q / np.linalg.norm(q)).astype(np.float32)
 
 
-#: The memories the bench knows, by name: (n, d) -> (embeddings, query).
-MEMORIES: dict[str, Callable[[int, int], tuple[np.ndarray, np.ndarray]]] = {
+#: The memories the bench knows, by name: (n, d, seed) -> (embeddings, query).
+MEMORIES: dict[str, Callable[[int, int, int], tuple[np.ndarray, np.ndarray]]] = {
     "clustered": clustered_unit_vectors,
-    "episodes-0.03": lambda n, d: episodic_unit_vectors(n, d, step=0.03),
-    "episodes-0.01": lambda n, d: episodic_unit_vectors(n, d, step=0.01),
+    "episodes-0.03": lambda n, d, seed: episodic_unit_vectors(n, d, step=0.03, seed=seed),
+    "episodes-0.01": lambda n, d, seed: episodic_unit_vectors(n, d, step=0.01, seed=seed),
     "retrieval-demo": retrieval_demo_memory,
 }
 
@@ -153,12 +153,13 @@ def contenders(e, q, k, lam, idx32, idx16, e_list, lc_mmr: LangChainMMR | None,
 
 
 def run_grid(memories, ns, ds, ks, lams, repeat_small: int, repeat_large: int, out_rows: list,
-             skip_f32_index_above: int, lc_mmr: LangChainMMR | None, with_numpy: bool = True):
+             skip_f32_index_above: int, lc_mmr: LangChainMMR | None, with_numpy: bool = True,
+             seed: int = 0):
     print(f"{'memory':>14} {'N':>8} {'d':>5} {'k':>3} {'lam':>4} | {'floor ms':>8} | passes: "
           f"{'numpy':>7} {'langch':>7} {'s2p.mmr':>7} {'idx f32':>7} {'idx f16':>7} | "
           f"speed-up vs numpy: {'mmr':>6} {'f32':>6} {'f16':>6} {'vs LC':>7}", flush=True)
     for memory, d, n in ((m, d, n) for m in memories for d in ds for n in ns):
-        e, q = MEMORIES[memory](n, d)
+        e, q = MEMORIES[memory](n, d, seed)
         idx32 = select2plan.MemoryIndex(e) if n <= skip_f32_index_above else None
         idx16 = select2plan.MemoryIndex(e, dtype="float16")
         e_list = list(e) if (lc_mmr is not None and n <= 10_000) else None
@@ -241,6 +242,9 @@ def main() -> None:
     ap.add_argument("--lam", type=float, nargs="*", help="lambdas")
     ap.add_argument("--memory", nargs="*", choices=list(MEMORIES), default=list(MEMORIES),
                     help="memories to run (default: all)")
+    ap.add_argument("--seed", type=int, default=0,
+                    help="seed of the memories and queries (0: the one of every figure in "
+                         "benches/README.md unless it says otherwise)")
     ap.add_argument("--repeat", type=int, default=5, help="repeats for N <= 100k")
     ap.add_argument("--repeat-large", type=int, default=3, help="repeats for N > 100k")
     ap.add_argument("--json", type=Path, help="write every measurement to this file")
@@ -261,11 +265,12 @@ def main() -> None:
     threads = os.environ.get("RAYON_NUM_THREADS", str(os.cpu_count()))
     print(f"select2plan {select2plan.__version__}, numpy {np.__version__}, "
           f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores "
-          f"(rayon threads {threads}), langchain-core "
+          f"(rayon threads {threads}), seed {a.seed}, langchain-core "
           f"{'yes' if lc_mmr is not None else 'left out (--no-langchain)'}")
     rows: list = []
     run_grid(a.memory, ns, ds, ks, lams, a.repeat, a.repeat_large, rows,
-             skip_f32_index_above=1_000_000, lc_mmr=lc_mmr, with_numpy=not a.no_numpy)
+             skip_f32_index_above=1_000_000, lc_mmr=lc_mmr, with_numpy=not a.no_numpy,
+             seed=a.seed)
     result = {"rows": rows}
     if not a.no_memory_check:
         n = max(ns)
