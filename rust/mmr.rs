@@ -32,9 +32,10 @@
 //!   with its top still stale is finished by one streaming pass instead ([`Engine::sweep`]): the
 //!   rows in order of position, each stale one whose key reaches the best exact score found so far
 //!   brought up to date, the others left as they are (below the pick); then the block frontier
-//!   is rebuilt from the keys, or the row frontier's heap requeued by them. Where a step must look at most rows (masked near-duplicates whose
-//!   scores are bunched within a few hundredths: the sampler's scenario D), the rows come in order
-//!   and in parallel instead of one frontier batch after another.
+//!   is rebuilt from the keys, or the row frontier's heap requeued by them. Where a step must
+//!   look at most rows (masked near-duplicates whose scores are bunched within a few hundredths:
+//!   the sampler's scenario D), the rows come in order and in parallel instead of one frontier
+//!   batch after another.
 //! * **Group bounds** ([`Groups`]), for the episodes of near-duplicate frames a robot's memory is
 //!   made of: rows come in groups of 32 (positions for `mmr`, set up in the refresh pass from
 //!   the same read of each row; rows for a `MemoryIndex`, at build) with a centre and an angular
