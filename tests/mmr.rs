@@ -615,9 +615,9 @@ fn dropped_group_bounds_keep_the_picks() {
 /// read a share of the candidates with its top still stale): on the masked near-duplicates of
 /// scenario D (every row's score bunched within a few hundredths, so that a step must look at
 /// most rows), with exact duplicates (equal scores: ties to the lowest row id), and on episodes
-/// (the sweep goes through the group bounds). Sweeps happen on the block frontier and after the
-/// hand-over to the row frontier, for `mmr` and the f32 index, and the picks are the textbook
-/// greedy's.
+/// (group bounds in play: the sweep refreshes through them). Sweeps happen on the block frontier
+/// and after the hand-over to the row frontier, for `mmr` and the f32 index, and the picks are
+/// the textbook greedy's.
 #[test]
 fn sweeps_match_reference() {
     let (n, dim) = (20_000, 48);
@@ -630,7 +630,8 @@ fn sweeps_match_reference() {
     let ep = episodic(n, dim, 0.01, 250, 8, 7, 3);
     let ep_other: Vec<usize> = (0..n).filter(|i| (i / 250) % 3 != 1).collect();
     let mut r = Rng(11);
-    // Per memory: calls that swept, swept on the row frontier, swept with group bounds settling.
+    // Per memory: calls that swept; of them, those that swept on the row frontier, and those in
+    // which group bounds settled rows (in a sweep or on the frontier: `Stats` does not tell).
     let mut swept = [[0usize; 3]; 2];
     for (mi, (e, cands)) in [(&e, &other), (&ep, &ep_other)].into_iter().enumerate() {
         let c64: Vec<i64> = cands.iter().map(|&i| i as i64).collect();
