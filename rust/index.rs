@@ -87,6 +87,14 @@ impl Rows for StoreRows<'_> {
             }
         }
     }
+    #[inline]
+    fn prefetch_row(&self, g: usize) {
+        let r = g * self.dim..(g + 1) * self.dim;
+        match self.store {
+            Store::F32(d) => kernels::prefetch_all(&d[r]),
+            Store::F16(d) => kernels::prefetch_all(&d[r]),
+        }
+    }
     fn decode_row(&self, g: usize, out: &mut [f32]) {
         let r = g * self.dim..(g + 1) * self.dim;
         match self.store {

@@ -146,6 +146,33 @@ fn dot_i8_block(a: &[i8], b: &[i8]) -> i32 {
     portable::dot_i8(a, b)
 }
 
+/// Asks the CPU to start loading the cache line that holds `x` (a hint: no effect on the result,
+/// none at all off x86-64), for a loop that knows which scattered entry it reads next.
+#[inline(always)]
+pub fn prefetch<T>(x: &T) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: a prefetch reads nothing and never faults; SSE is part of x86-64.
+    unsafe {
+        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+        _mm_prefetch::<_MM_HINT_T0>(x as *const T as *const i8);
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = x;
+}
+
+/// [`prefetch`] of every cache line of `s` (a scattered row about to be read).
+#[inline]
+pub fn prefetch_all<T>(s: &[T]) {
+    let bytes = std::mem::size_of_val(s);
+    let p = s.as_ptr() as *const u8;
+    let mut o = 0;
+    while o < bytes {
+        // SAFETY: `o < bytes`, so the pointer stays inside `s`.
+        prefetch(unsafe { &*p.add(o) });
+        o += 64;
+    }
+}
+
 /// Plain Rust versions: also the reference the SIMD versions are tested against.
 pub mod portable {
     use super::{f16, LANES};

@@ -44,6 +44,11 @@
 //!   cos(max(0, t(c,p) - r))`. The lower bound settles the stale rows of a group a pick has
 //!   knocked down without reading them; the upper bound skips the picks that cannot raise a
 //!   row's `max sim`. Both are rigorous in float (margins in [`Groups`]), so picks are unchanged.
+//!   Where a block of the frontier is one group, a refresh of the block also lowers its stale
+//!   rows below the next key to their group's bound (no read): a pick knocks down its episode
+//!   at once instead of one pop of the block after another, so that the block frontier stays
+//!   efficient on episodic memories up to k = 50 and the hand-over (above) is left to memories
+//!   without tight groups.
 //!   Where they do not pay, they are not used: `mmr` sets them up only where a sample of groups
 //!   shows tight ones (`groups_look_tight`), and the lazy phase drops them once they settle
 //!   fewer than one in five of the rows tried (`refresh_blocks`); either only changes which rows
@@ -135,6 +140,8 @@ pub(crate) trait Rows: Sync {
     }
     /// Row `g` decoded to f32 into `out`.
     fn decode_row(&self, g: usize, out: &mut [f32]);
+    /// Starts loading row `g` into the cache (a hint, for a scattered row read soon after).
+    fn prefetch_row(&self, g: usize);
 }
 
 /// A borrowed row-major f32 matrix.
@@ -166,6 +173,10 @@ impl Rows for F32Rows<'_> {
     }
     fn decode_row(&self, g: usize, out: &mut [f32]) {
         out.copy_from_slice(self.row(g));
+    }
+    #[inline]
+    fn prefetch_row(&self, g: usize) {
+        kernels::prefetch_all(self.row(g));
     }
 }
 
@@ -800,20 +811,47 @@ impl<R: Rows> Refresher<'_, R> {
     /// `refresh_slot`). `key` gets the new score (exact or an upper bound).
     #[inline]
     fn refresh(&self, p: usize, slot: &mut Slot, key: &mut f32, next: f32) -> u8 {
+        match self.settle(p, slot, key, next) {
+            Ok(how) => how,
+            Err(how) => how | self.read(p, slot, key, next),
+        }
+    }
+
+    /// The part of [`Refresher::refresh`] that reads no more than the row's slot and group:
+    /// `Ok(how)` where the group's bound settles the row, `Err(how)` where the row itself is to
+    /// be read ([`Refresher::read`]; `key` may have been lowered to the group's bound).
+    #[inline]
+    fn settle(
+        &self,
+        p: usize,
+        slot: &mut Slot,
+        key: &mut f32,
+        next: f32,
+    ) -> std::result::Result<u8, u8> {
+        let Some(gr) = self.groups else {
+            return Err(0);
+        };
         let (rows, lambda, g) = (self.rows, self.lambda, gidx(self.cand, p));
-        let (q, sel_vecs) = (self.q, self.sel_vecs);
-        let mut how = 0;
-        if let Some(gr) = self.groups {
-            if let Some(ub) = group_ub(gr, rows, sel_vecs, self.sel_inv, lambda, g, p, slot) {
-                how = TRIED;
+        match group_ub(gr, rows, self.sel_vecs, self.sel_inv, lambda, g, p, slot) {
+            Some(ub) => {
                 if ub < *key {
                     *key = ub;
                     if ub < next {
-                        return how | SETTLED;
+                        return Ok(TRIED | SETTLED);
                     }
                 }
+                Err(TRIED)
             }
+            None => Err(0),
         }
+    }
+
+    /// The rest of [`Refresher::refresh`]: reads the row (the similarities its group's bounds
+    /// cannot rule out) and returns [`READ`].
+    #[inline]
+    fn read(&self, p: usize, slot: &mut Slot, key: &mut f32, next: f32) -> u8 {
+        let (rows, lambda, g) = (self.rows, self.lambda, gidx(self.cand, p));
+        let (q, sel_vecs) = (self.q, self.sel_vecs);
         let inv = inv_at(self.inv_norm, p);
         *key = match self.groups {
             Some(gr) => {
@@ -823,7 +861,39 @@ impl<R: Rows> Refresher<'_, R> {
             }
             None => refresh_slot(rows, g, inv, q, lambda, sel_vecs, slot, next, no_skip),
         };
-        how | READ
+        READ
+    }
+
+    /// Lowers the key of the stale row at position `p` to its group's bound where that is below
+    /// it (no read of the row); whether it fell.
+    #[inline]
+    fn lower(&self, p: usize, slot: &Slot, key: &mut f32) -> bool {
+        let Some(gr) = self.groups else {
+            return false;
+        };
+        let g = gidx(self.cand, p);
+        match group_ub(
+            gr,
+            self.rows,
+            self.sel_vecs,
+            self.sel_inv,
+            self.lambda,
+            g,
+            p,
+            slot,
+        ) {
+            Some(ub) if ub < *key => {
+                *key = ub;
+                true
+            }
+            _ => false,
+        }
+    }
+
+    /// Starts loading the row at position `p` (to be [`Refresher::read`] a few rows later).
+    #[inline]
+    fn prefetch(&self, p: usize) {
+        self.rows.prefetch_row(gidx(self.cand, p));
     }
 }
 
@@ -1062,7 +1132,8 @@ impl<'a, R: Rows> Engine<'a, R> {
     /// (stopping short once below it); the blocks go back in with their new best keys.
     ///
     /// Where the frontier turns flat (a window of [`HANDOVER_POPS`] pops brought fewer than
-    /// [`HANDOVER_ROWS_PER_POP`] rows each up to date), the rest of the call runs on the row
+    /// [`HANDOVER_ROWS_PER_POP`] rows each up to date, rows whose keys a block's group bound
+    /// lowered included: see [`Engine::refresh_blocks`]), the rest of the call runs on the row
     /// frontier ([`Engine::run_lazy_rows`]), from the same keys and slots. On either frontier, a
     /// step that has read more rows than [`Engine::sweep_due`] allows, its top still stale, is
     /// finished by a sweep ([`Engine::sweep`]); the block frontier is then rebuilt, the row
@@ -1120,14 +1191,15 @@ impl<'a, R: Rows> Engine<'a, R> {
             }
             let next = heap.peek().map_or(f32::NEG_INFINITY, |e| e.score);
             let (before, settled) = (self.stats.lazy_evals, self.stats.group_settled);
-            let fresh = self.refresh_blocks(&mut batch, next);
+            let (fresh, lowered) = self.refresh_blocks(&mut batch, next);
             for e in &fresh {
                 if self.is_current(e.pos as usize) {
                     step_low = step_low.max(e.score);
                 }
             }
             heap.extend(fresh);
-            let rows = self.stats.lazy_evals - before + self.stats.group_settled - settled;
+            let rows =
+                self.stats.lazy_evals - before + self.stats.group_settled - settled + lowered;
             popped += batch.len();
             refreshed += rows;
             step_rows += self.stats.lazy_evals - before;
@@ -1159,7 +1231,17 @@ impl<'a, R: Rows> Engine<'a, R> {
     /// key left in the frontier) up to date: by their group's bound where it brings them below
     /// their key, else exactly, stopping short once below `next` (such a row cannot be picked
     /// before that block is looked at; see `refresh_slot`). Keys get the new scores (exact or
-    /// upper bounds); returns the blocks' new frontier entries ([`Engine::block_best`]).
+    /// upper bounds); returns the blocks' new frontier entries ([`Engine::block_best`]) and how
+    /// many rows below `next` had their keys lowered.
+    ///
+    /// Where each block is one group (groups by position, or by row id with every row a
+    /// candidate), the block's other stale rows get their group's bound as well (no read: the
+    /// group is brought up to date with the picks once for the block anyway). On 1M episodic rows
+    /// at k = 50 a pick's episode then falls in one pop of each of its blocks instead of one pop
+    /// per row or two: the block frontier no longer turns flat, and the per-row bookkeeping of
+    /// the row frontier (~1M bucket-list moves and ~950k rows settled one at a time, ~80 ms of
+    /// a ~300 ms lazy phase on the calling thread) is not needed (benches/results/
+    /// mmr_lowering_18j.txt).
     ///
     /// Each block is one parallel task that works on its own slots and keys in place and ends
     /// with its best key: no serial copy of the stale rows out and back, no serial scan of the
@@ -1169,7 +1251,7 @@ impl<'a, R: Rows> Engine<'a, R> {
     /// Where the group bounds settle few of the rows they are tried on (memories whose
     /// neighbouring rows are alike but not alike enough, see [`GROUP_TRIAL`]), they are dropped
     /// for the rest of the call: they only decide which rows are read, never a score.
-    fn refresh_blocks(&mut self, blocks: &mut [usize], next: f32) -> Vec<Entry> {
+    fn refresh_blocks(&mut self, blocks: &mut [usize], next: f32) -> (Vec<Entry>, usize) {
         let m = self.sc.keys.len();
         // Disjoint mutable views of the blocks, in order of position.
         blocks.sort_unstable();
@@ -1187,15 +1269,26 @@ impl<'a, R: Rows> Engine<'a, R> {
         let (lambda, cand, nsel) = (self.lambda, self.cand, self.sel_vecs.len());
         let refresher = refresher!(self);
         // Per block: its rows' counts (see `tally`) and its best entry.
-        type Out = ([usize; 3], Option<Entry>);
+        type Out = ([usize; 3], usize, Option<Entry>);
+        // Rows below `next` get their group's bound too where the block is one group.
+        let lower = self
+            .groups
+            .as_ref()
+            .is_some_and(|g| !g.by_row || cand.is_none());
         let block = |(lo, slots, keys): &mut (usize, &mut [Slot], &mut [f32])| -> Out {
             let mut n = [0usize; 3];
+            let mut lowered = 0usize;
             for (o, (slot, key)) in slots.iter_mut().zip(keys.iter_mut()).enumerate() {
-                if *key >= next && *key != f32::NEG_INFINITY && !slot.is_current(lambda, nsel) {
+                if *key == f32::NEG_INFINITY || slot.is_current(lambda, nsel) {
+                    continue;
+                }
+                if *key >= next {
                     tally(&mut n, refresher.refresh(*lo + o, slot, key, next));
+                } else if lower {
+                    lowered += refresher.lower(*lo + o, slot, key) as usize;
                 }
             }
-            (n, best_entry(keys, *lo, cand))
+            (n, lowered, best_entry(keys, *lo, cand))
         };
         let out: Vec<Out> = if tasks.len() < 2 {
             tasks.iter_mut().map(block).collect()
@@ -1204,12 +1297,15 @@ impl<'a, R: Rows> Engine<'a, R> {
         };
         let mut bests = Vec::with_capacity(out.len());
         let mut total = [0usize; 3];
-        for (n, best) in out {
+        let mut lowered = 0usize;
+        for (n, l, best) in out {
             total.iter_mut().zip(n).for_each(|(t, c)| *t += c);
+            lowered += l;
             bests.extend(best);
         }
         self.count(total);
-        bests
+        self.stats.group_lowered += lowered;
+        (bests, lowered)
     }
 
     /// [`Engine::run_lazy`] on a frontier of rows instead of blocks, for flat frontiers.
@@ -1313,10 +1409,14 @@ impl<'a, R: Rows> Engine<'a, R> {
     /// the exact argmax (ties to the lowest row id): every row left stale ends with its key below
     /// the best exact score. Keys change in bulk (they only fall), so the caller brings its
     /// frontier up to date.
+    ///
+    /// A row that its group's bound does not settle is read [`READ_AHEAD`] rows later, its row
+    /// prefetched meanwhile (unless the bar has passed its key by then: it stays stale, below the
+    /// pick), so that the scattered reads overlap instead of waiting on memory one at a time.
     fn sweep(&mut self, lower: f32) -> Option<Entry> {
+        let lower = &AtomicU32::new(key_ord(lower));
         let (lambda, cand, nsel) = (self.lambda, self.cand, self.sel_vecs.len());
         let per_task = chunk_rows(self.sc.slots.len());
-        let lower = AtomicU32::new(key_ord(lower));
         let refresher = refresher!(self);
         type Out = (Option<Entry>, [usize; 3]);
         let (best, n) = self
@@ -1329,31 +1429,72 @@ impl<'a, R: Rows> Engine<'a, R> {
                 let mut best: Option<Entry> = None;
                 let mut n = [0usize; 3];
                 let mut low = f32::NEG_INFINITY;
-                for (o, (slot, key)) in slots.iter_mut().zip(keys.iter_mut()).enumerate() {
-                    if o % SWEEP_SYNC == 0 {
-                        low = low.max(ord_key(lower.load(AtomicOrdering::Relaxed)));
-                    }
-                    // Below the best exact score: not this step's pick, current or not (the
-                    // slot is not touched).
-                    if *key < low || *key == f32::NEG_INFINITY || slot.selected {
-                        continue;
-                    }
+                // Offsets of rows to be read.
+                let mut ahead = ReadAhead::<usize>::default();
+                // Reads the row at offset `o` unless the bar rose past its key meanwhile (it then
+                // stays stale, below the best exact score), and takes it as the best where it is.
+                let read = |slot: &mut Slot,
+                            key: &mut f32,
+                            o: usize,
+                            low: &mut f32,
+                            best: &mut Option<Entry>,
+                            n: &mut [usize; 3]| {
                     let p = c * per_task + o;
+                    if *key < *low {
+                        return;
+                    }
+                    n[0] += 1;
+                    refresher.read(p, slot, key, *low);
                     if !slot.is_current(lambda, nsel) {
-                        tally(&mut n, refresher.refresh(p, slot, key, low));
-                        if !slot.is_current(lambda, nsel) {
-                            continue;
-                        }
+                        return;
                     }
-                    if *key > low {
-                        low = *key;
-                        lower.fetch_max(key_ord(low), AtomicOrdering::Relaxed);
+                    if *key > *low {
+                        *low = *key;
+                        lower.fetch_max(key_ord(*low), AtomicOrdering::Relaxed);
                     }
-                    best = best.max(Some(Entry {
+                    *best = (*best).max(Some(Entry {
                         score: *key,
                         gidx: gidx(cand, p) as u32,
                         pos: p as u32,
                     }));
+                };
+                let len = keys.len();
+                for o in 0..len {
+                    if o % SWEEP_SYNC == 0 {
+                        low = low.max(ord_key(lower.load(AtomicOrdering::Relaxed)));
+                    }
+                    let (key, slot) = (keys[o], &slots[o]);
+                    // Below the best exact score: not this step's pick, current or not (the
+                    // slot is not touched).
+                    if key < low || key == f32::NEG_INFINITY || slot.selected {
+                        continue;
+                    }
+                    let p = c * per_task + o;
+                    if slot.is_current(lambda, nsel) {
+                        if key > low {
+                            low = key;
+                            lower.fetch_max(key_ord(low), AtomicOrdering::Relaxed);
+                        }
+                        best = best.max(Some(Entry {
+                            score: key,
+                            gidx: gidx(cand, p) as u32,
+                            pos: p as u32,
+                        }));
+                        continue;
+                    }
+                    match refresher.settle(p, &mut slots[o], &mut keys[o], low) {
+                        Ok(how) => tally(&mut n, how),
+                        Err(how) => {
+                            tally(&mut n, how);
+                            refresher.prefetch(p);
+                            if let Some(a) = ahead.push(o) {
+                                read(&mut slots[a], &mut keys[a], a, &mut low, &mut best, &mut n);
+                            }
+                        }
+                    }
+                }
+                while let Some(a) = ahead.pop() {
+                    read(&mut slots[a], &mut keys[a], a, &mut low, &mut best, &mut n);
                 }
                 (best, n)
             })
@@ -1378,20 +1519,46 @@ impl<'a, R: Rows> Engine<'a, R> {
         batch.sort_unstable();
         let refresher = refresher!(self);
         let cand = self.cand;
-        let one = |p: usize, slot: &mut Slot, key: &mut f32| -> (Node, u8) {
-            let how = refresher.refresh(p, slot, key, next);
-            (Node::new(p, *key, cand, slot), how)
+        // One run of the batch's rows (in order of position): each is settled by its group's
+        // bound or queued for a read, its row prefetched [`READ_AHEAD`] rows before the read.
+        let run = |views: &mut [(usize, &mut Slot, &mut f32)], done: &mut Vec<(Node, u8)>| {
+            let mut ahead = ReadAhead::<(usize, u8)>::default();
+            let read = |view: &mut (usize, &mut Slot, &mut f32), how: u8| -> (Node, u8) {
+                let (p, slot, key) = view;
+                let how = how | refresher.read(*p, slot, key, next);
+                (Node::new(*p, **key, cand, slot), how)
+            };
+            for i in 0..views.len() {
+                let (p, slot, key) = &mut views[i];
+                match refresher.settle(*p, slot, key, next) {
+                    Ok(how) => done.push((Node::new(*p, **key, cand, slot), how)),
+                    Err(how) => {
+                        refresher.prefetch(*p);
+                        if let Some((j, h)) = ahead.push((i, how)) {
+                            done.push(read(&mut views[j], h));
+                        }
+                    }
+                }
+            }
+            while let Some((j, h)) = ahead.pop() {
+                done.push(read(&mut views[j], h));
+            }
         };
         let mut views = disjoint_mut(&mut self.sc.slots, &mut self.sc.keys, batch);
         let mut done: Vec<(Node, u8)> = Vec::with_capacity(views.len());
         if views.len() < PAR_ROWS {
-            done.extend(views.iter_mut().map(|(p, s, k)| one(*p, s, k)));
+            run(&mut views, &mut done);
         } else {
-            views
-                .par_iter_mut()
-                .with_min_len(PAR_ROWS / 2)
-                .map(|(p, s, k)| one(*p, s, k))
-                .collect_into_vec(&mut done);
+            let per = (PAR_ROWS / 2).max(views.len().div_ceil(4 * rayon::current_num_threads()));
+            let parts: Vec<Vec<(Node, u8)>> = views
+                .par_chunks_mut(per)
+                .map(|v| {
+                    let mut d = Vec::with_capacity(v.len());
+                    run(v, &mut d);
+                    d
+                })
+                .collect();
+            parts.into_iter().for_each(|d| done.extend(d));
         }
         let mut n = [0usize; 3];
         out.clear();
@@ -1424,11 +1591,13 @@ pub(crate) const BLOCK: usize = 32;
 
 /// The block frontier hands over to the row frontier ([`Engine::run_lazy_rows`]) when a window
 /// of [`HANDOVER_POPS`] block pops brought fewer than [`HANDOVER_ROWS_PER_POP`] rows each up to
-/// date (read or settled). Measured windows (k = 50, `mmr`, benches/results/
-/// mmr_row_frontier_18g.txt): 200k episodic rows 8-17 rows per pop (no hand-over); 1M episodic
-/// rows, walk step 0.03: 9.8, 5.1, 3.2, 2.9 (hand-over at pick 13, the call ~34 % faster), step
-/// 0.01: from 16 down to 2.8 (pick 21, within the noise: best of 6 calls 1.14x, median 1.0x);
-/// clustered memories ~1.0 (pick 9, ~26 % faster).
+/// date (read, settled, or lowered by their block's group bound). Measured windows (k = 50,
+/// `mmr`, benches/results/mmr_row_frontier_18g.txt, before the lowering): 200k episodic rows
+/// 8-17 rows per pop (no hand-over); 1M episodic rows, walk step 0.03: 9.8, 5.1, 3.2, 2.9
+/// (hand-over at pick 13, the call ~34 % faster), step 0.01: from 16 down to 2.8 (pick 21,
+/// within the noise: best of 6 calls 1.14x, median 1.0x); clustered memories ~1.0 (pick 9,
+/// ~26 % faster). With the lowering, the 1M episodic calls no longer hand over; clustered ones
+/// (no groups set up) still do.
 const HANDOVER_POPS: usize = 4096;
 const HANDOVER_ROWS_PER_POP: usize = 3;
 
@@ -1444,6 +1613,46 @@ const HANDOVER_ROWS_PER_POP: usize = 3;
 /// 64, ~10 % slower at 128-256; 1M episodic rows, k = 50, ~10-30 % faster at 128-256.
 const SWEEP_SHARE: usize = 64;
 const SWEEP_READS: usize = 4096;
+/// How many rows ahead of its reads a sweep or a batch of the row frontier prefetches the rows
+/// it is to read (a stand-alone loop over 1M x 768 f32 rows, 2 threads, six dots a row: one row
+/// in three in order 235 -> 200 ns a row, in random order 422 -> 310 ns, flat from 4 to 8).
+const READ_AHEAD: usize = 4;
+/// The rows a loop is to read next, [`READ_AHEAD`] at most, oldest first: each is prefetched
+/// as it joins and read as it leaves, so that the reads overlap their waits on memory.
+#[derive(Default)]
+struct ReadAhead<T: Copy + Default> {
+    q: [T; READ_AHEAD],
+    head: usize,
+    len: usize,
+}
+
+impl<T: Copy + Default> ReadAhead<T> {
+    /// Queues `x`; the oldest entry where the queue was full.
+    #[inline]
+    fn push(&mut self, x: T) -> Option<T> {
+        if self.len == READ_AHEAD {
+            let old = std::mem::replace(&mut self.q[self.head], x);
+            self.head = (self.head + 1) % READ_AHEAD;
+            Some(old)
+        } else {
+            self.q[(self.head + self.len) % READ_AHEAD] = x;
+            self.len += 1;
+            None
+        }
+    }
+
+    /// The oldest entry, taken out.
+    #[inline]
+    fn pop(&mut self) -> Option<T> {
+        (self.len > 0).then(|| {
+            let x = self.q[self.head];
+            self.head = (self.head + 1) % READ_AHEAD;
+            self.len -= 1;
+            x
+        })
+    }
+}
+
 /// Rows between two reads of the sweep's shared lower bound.
 const SWEEP_SYNC: usize = 64;
 
@@ -1454,19 +1663,31 @@ fn block_best(keys: &[f32], cand: Option<&[u32]>, b: usize) -> Option<Entry> {
 }
 
 /// The frontier entry of the best key in `keys` (positions `lo..`), none where all are taken.
+///
+/// Two plain loops over the keys' order-preserving bits (the first one vectorises): the best
+/// key, then the lowest row id holding it.
 fn best_entry(keys: &[f32], lo: usize, cand: Option<&[u32]>) -> Option<Entry> {
-    let mut best: Option<Entry> = None;
-    for (o, &k) in keys.iter().enumerate() {
-        if k != f32::NEG_INFINITY {
-            let p = lo + o;
-            best = best.max(Some(Entry {
-                score: k,
-                gidx: gidx(cand, p) as u32,
-                pos: p as u32,
-            }));
-        }
+    let top = keys.iter().map(|&k| key_ord(k)).max()?;
+    if top == key_ord(f32::NEG_INFINITY) {
+        return None;
     }
-    best
+    let score = ord_key(top);
+    let mut at = keys.iter().enumerate().filter(|(_, &k)| key_ord(k) == top);
+    let (o, _) = at.next().expect("the best key is in the keys");
+    let o = match cand {
+        // Positions follow row ids on the `mmr` path: the first is the lowest.
+        None => o,
+        Some(c) => std::iter::once(o)
+            .chain(at.map(|(o, _)| o))
+            .min_by_key(|&o| c[lo + o])
+            .expect("one position at least"),
+    };
+    let p = lo + o;
+    Some(Entry {
+        score,
+        gidx: gidx(cand, p) as u32,
+        pos: p as u32,
+    })
 }
 
 /// Mutable views of the slots and keys at `pos` (sorted, distinct), with their positions.
@@ -1560,6 +1781,10 @@ struct Frontier {
     /// Per position, whether it has joined (a row that joined and fell is not added again).
     joined: Vec<u64>,
 }
+
+/// How far ahead a bucket list's drain prefetches the keys and slots of its rows (scattered
+/// over 20 MB of scratch at 1M rows: a miss each without it).
+const LIST_AHEAD: usize = 8;
 
 /// Up to this many candidate rows, the frontier is one heap of them all.
 const FLAT_ROWS: usize = 2 * FIRST_TIER;
@@ -1728,7 +1953,11 @@ impl Frontier {
                 let cur = self.cur;
                 let mut rows = std::mem::take(&mut self.lists[cur]);
                 let to_batch = direct.as_ref().is_some_and(|d| rows.len() <= d.1);
-                for &p in &rows {
+                for (i, &p) in rows.iter().enumerate() {
+                    if let Some(&a) = rows.get(i + LIST_AHEAD) {
+                        kernels::prefetch(&keys[a as usize]);
+                        kernels::prefetch(&slots[a as usize]);
+                    }
                     let (k, s) = (keys[p as usize], &slots[p as usize]);
                     if s.selected {
                         // Picked by a sweep while it waited here.
@@ -1790,6 +2019,9 @@ pub struct Stats {
     pub full_passes: usize,
     /// Stale rows that their group's bound kept below the frontier without a read.
     pub group_settled: usize,
+    /// Stale rows below the frontier's next key whose keys their group's bound lowered as their
+    /// block was refreshed (no read: see [`Engine::refresh_blocks`]).
+    pub group_lowered: usize,
     /// Whether the group bounds were dropped during the lazy phase as settling too few rows.
     pub groups_dropped: bool,
     /// Whether the lazy phase handed over from the block frontier to the row frontier.

@@ -418,6 +418,60 @@ fn episodic_memories_match_reference() {
     }
 }
 
+/// A block refresh lowers the block's other stale rows to their group's bound (groups by
+/// position for `mmr`, by row for the index, where every row is a candidate): on episodes, many
+/// picks, with and without a mask, `mmr` and both index storages, the picks are the reference's
+/// and the lowering happened; a masked index (groups by row, blocks by position) never lowers.
+#[test]
+fn block_lowering_matches_reference() {
+    let (n, dim) = (20_000, 32);
+    let e = episodic(n, dim, 0.03, 100, 5, 3, 123);
+    let mut q = e[(n / 5) * dim..(n / 5 + 1) * dim].to_vec();
+    let mut r = Rng(5);
+    q.iter_mut().for_each(|x| *x += 0.05 * r.next());
+    let all: Vec<usize> = (0..n).collect();
+    let other: Vec<usize> = (0..n).filter(|i| (i / 100) % 3 != 1).collect();
+    let other_i64: Vec<i64> = other.iter().map(|&i| i as i64).collect();
+    let idx32 = MemoryIndex::new(&e, n, dim, Metric::Cosine, DType::F32).unwrap();
+    let idx16 = MemoryIndex::new(&e, n, dim, Metric::Cosine, DType::F16).unwrap();
+    // The f16 index is exact for what it stores: the normalised rows rounded to f16 (not
+    // exactly unit length: raw dots on them, with the normalised query).
+    let stored16: Vec<f32> = (0..n).flat_map(|g| idx16.row(g)).collect();
+    let qs = q.iter().map(|x| x * x).sum::<f32>().sqrt();
+    let qn: Vec<f32> = q.iter().map(|x| x / qs).collect();
+    // Calls that lowered rows: mmr, the f32 index, the f16 index (unmasked), masked mmr.
+    let mut lowered = [0usize; 4];
+    for lambda in [0.5f32, 0.3] {
+        for k in [10usize, 50] {
+            for (cands, c64) in [(&all, None), (&other, Some(&other_i64[..]))] {
+                let mask = c64.is_some();
+                let ctx = format!("lambda {lambda} k {k} mask {mask}");
+                let want = reference_fast(&e, dim, &q, k, lambda as f64, cands);
+                let want16 =
+                    reference_fast_metric(&stored16, dim, &qn, k, lambda as f64, cands, false);
+                let (got, st) =
+                    mmr_with_stats(&e, n, dim, &q, k, lambda, c64, Metric::Cosine).unwrap();
+                assert_matches(&got.indices, &got.scores, &want, 1e-5, &ctx);
+                lowered[if mask { 3 } else { 0 }] += (st.group_lowered > 0) as usize;
+                for (i, idx, want) in [(1, &idx32, &want), (2, &idx16, &want16)] {
+                    let (got, st) = idx.mmr_with_stats(&q, k, lambda, c64).unwrap();
+                    let ctx = format!("{ctx} index {i}");
+                    assert_matches(&got.indices, &got.scores, want, 1e-5, &ctx);
+                    if mask {
+                        assert_eq!(st.group_lowered, 0, "{ctx}: {st:?}");
+                    } else {
+                        lowered[i] += (st.group_lowered > 0) as usize;
+                    }
+                }
+            }
+        }
+    }
+    assert!(
+        lowered.iter().all(|&c| c > 0),
+        "calls that lowered: {lowered:?}"
+    );
+}
+
 /// Both lazy frontiers against the reference: the block frontier, and the row frontier it hands
 /// over to where the frontier turns flat (its bucket queue is used above 8192 candidates, a
 /// single heap below); many picks, so that rows join in several tiers and fall through many
