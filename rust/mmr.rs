@@ -824,26 +824,29 @@ impl<R: Rows> Refresher<'_, R> {
     fn settle(
         &self,
         p: usize,
-        slot: &mut Slot,
+        slot: &Slot,
         key: &mut f32,
         next: f32,
     ) -> std::result::Result<u8, u8> {
-        let Some(gr) = self.groups else {
+        let Some(ub) = self.group_bound(p, slot) else {
             return Err(0);
         };
-        let (rows, lambda, g) = (self.rows, self.lambda, gidx(self.cand, p));
-        match group_ub(gr, rows, self.sel_vecs, self.sel_inv, lambda, g, p, slot) {
-            Some(ub) => {
-                if ub < *key {
-                    *key = ub;
-                    if ub < next {
-                        return Ok(TRIED | SETTLED);
-                    }
-                }
-                Err(TRIED)
+        if ub < *key {
+            *key = ub;
+            if ub < next {
+                return Ok(TRIED | SETTLED);
             }
-            None => Err(0),
         }
+        Err(TRIED)
+    }
+
+    /// [`group_ub`] of the row at position `p` (its group brought up to date with the picks
+    /// first); `None` without groups or where the row's group has no useful bound.
+    #[inline]
+    fn group_bound(&self, p: usize, slot: &Slot) -> Option<f32> {
+        let gr = self.groups?;
+        let (rows, lambda, g) = (self.rows, self.lambda, gidx(self.cand, p));
+        group_ub(gr, rows, self.sel_vecs, self.sel_inv, lambda, g, p, slot)
     }
 
     /// The rest of [`Refresher::refresh`]: reads the row (the similarities its group's bounds
@@ -868,20 +871,7 @@ impl<R: Rows> Refresher<'_, R> {
     /// it (no read of the row); whether it fell.
     #[inline]
     fn lower(&self, p: usize, slot: &Slot, key: &mut f32) -> bool {
-        let Some(gr) = self.groups else {
-            return false;
-        };
-        let g = gidx(self.cand, p);
-        match group_ub(
-            gr,
-            self.rows,
-            self.sel_vecs,
-            self.sel_inv,
-            self.lambda,
-            g,
-            p,
-            slot,
-        ) {
+        match self.group_bound(p, slot) {
             Some(ub) if ub < *key => {
                 *key = ub;
                 true
@@ -1482,7 +1472,7 @@ impl<'a, R: Rows> Engine<'a, R> {
                         }));
                         continue;
                     }
-                    match refresher.settle(p, &mut slots[o], &mut keys[o], low) {
+                    match refresher.settle(p, &slots[o], &mut keys[o], low) {
                         Ok(how) => tally(&mut n, how),
                         Err(how) => {
                             tally(&mut n, how);
