@@ -23,11 +23,7 @@ from typing import Any
 import select2plan
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from mmr_side_by_side import (  # noqa: E402
-    clustered_unit_vectors,
-    episodic_unit_vectors,
-    langchain_mmr,
-)
+from mmr_side_by_side import MEMORIES, langchain_mmr  # noqa: E402
 
 
 def load_build(path: Path) -> ModuleType:
@@ -60,9 +56,8 @@ def main() -> None:
     a = ap.parse_args()
     old = load_build(a.old)
     lc = None if a.no_langchain else langchain_mmr()
-    memories = {"clustered": clustered_unit_vectors(a.n, a.d, seed=a.seed),
-                "episodes-0.03": episodic_unit_vectors(a.n, a.d, step=0.03, seed=a.seed),
-                "episodes-0.01": episodic_unit_vectors(a.n, a.d, step=0.01, seed=a.seed)}
+    memories = {name: MEMORIES[name](a.n, a.d, a.seed)
+                for name in ("clustered", "episodes-0.03", "episodes-0.01")}
     print(f"N = {a.n}, d = {a.d}, k = {a.k}, lambda = {a.lam}; best and median of {a.repeat} "
           "alternating calls")
     for name, (e, q) in memories.items():

@@ -1180,19 +1180,19 @@ impl<'a, R: Rows> Engine<'a, R> {
                 continue;
             }
             let next = heap.peek().map_or(f32::NEG_INFINITY, |e| e.score);
-            let (before, settled) = (self.stats.lazy_evals, self.stats.group_settled);
-            let (fresh, lowered) = self.refresh_blocks(&mut batch, next);
+            let st = self.stats;
+            let fresh = self.refresh_blocks(&mut batch, next);
             for e in &fresh {
                 if self.is_current(e.pos as usize) {
                     step_low = step_low.max(e.score);
                 }
             }
             heap.extend(fresh);
-            let rows =
-                self.stats.lazy_evals - before + self.stats.group_settled - settled + lowered;
+            let reads = self.stats.lazy_evals - st.lazy_evals;
             popped += batch.len();
-            refreshed += rows;
-            step_rows += self.stats.lazy_evals - before;
+            let settled = self.stats.group_settled - st.group_settled;
+            refreshed += reads + settled + self.stats.group_lowered - st.group_lowered;
+            step_rows += reads;
             if popped >= HANDOVER_POPS {
                 if refreshed < HANDOVER_ROWS_PER_POP * popped {
                     // A flat frontier: hand the rest of the call to the row frontier.
@@ -1221,8 +1221,7 @@ impl<'a, R: Rows> Engine<'a, R> {
     /// key left in the frontier) up to date: by their group's bound where it brings them below
     /// their key, else exactly, stopping short once below `next` (such a row cannot be picked
     /// before that block is looked at; see `refresh_slot`). Keys get the new scores (exact or
-    /// upper bounds); returns the blocks' new frontier entries ([`Engine::block_best`]) and how
-    /// many rows below `next` had their keys lowered.
+    /// upper bounds); returns the blocks' new frontier entries ([`Engine::block_best`]).
     ///
     /// Where each block is one group (groups by position, or by row id with every row a
     /// candidate), the block's other stale rows get their group's bound as well (no read: the
@@ -1241,7 +1240,7 @@ impl<'a, R: Rows> Engine<'a, R> {
     /// Where the group bounds settle few of the rows they are tried on (memories whose
     /// neighbouring rows are alike but not alike enough, see [`GROUP_TRIAL`]), they are dropped
     /// for the rest of the call: they only decide which rows are read, never a score.
-    fn refresh_blocks(&mut self, blocks: &mut [usize], next: f32) -> (Vec<Entry>, usize) {
+    fn refresh_blocks(&mut self, blocks: &mut [usize], next: f32) -> Vec<Entry> {
         let m = self.sc.keys.len();
         // Disjoint mutable views of the blocks, in order of position.
         blocks.sort_unstable();
@@ -1295,7 +1294,7 @@ impl<'a, R: Rows> Engine<'a, R> {
         }
         self.count(total);
         self.stats.group_lowered += lowered;
-        (bests, lowered)
+        bests
     }
 
     /// [`Engine::run_lazy`] on a frontier of rows instead of blocks, for flat frontiers.
@@ -1421,8 +1420,21 @@ impl<'a, R: Rows> Engine<'a, R> {
                 let mut low = f32::NEG_INFINITY;
                 // Offsets of rows to be read.
                 let mut ahead = ReadAhead::<usize>::default();
+                // An exact score at position `p`: raises the bar (shared with the other tasks)
+                // and is the best so far where it is.
+                let take = |key: f32, p: usize, low: &mut f32, best: &mut Option<Entry>| {
+                    if key > *low {
+                        *low = key;
+                        lower.fetch_max(key_ord(key), AtomicOrdering::Relaxed);
+                    }
+                    *best = (*best).max(Some(Entry {
+                        score: key,
+                        gidx: gidx(cand, p) as u32,
+                        pos: p as u32,
+                    }));
+                };
                 // Reads the row at offset `o` unless the bar rose past its key meanwhile (it then
-                // stays stale, below the best exact score), and takes it as the best where it is.
+                // stays stale, below the best exact score), and takes its score where exact.
                 let read = |slot: &mut Slot,
                             key: &mut f32,
                             o: usize,
@@ -1435,18 +1447,9 @@ impl<'a, R: Rows> Engine<'a, R> {
                     }
                     n[0] += 1;
                     refresher.read(p, slot, key, *low);
-                    if !slot.is_current(lambda, nsel) {
-                        return;
+                    if slot.is_current(lambda, nsel) {
+                        take(*key, p, low, best);
                     }
-                    if *key > *low {
-                        *low = *key;
-                        lower.fetch_max(key_ord(*low), AtomicOrdering::Relaxed);
-                    }
-                    *best = (*best).max(Some(Entry {
-                        score: *key,
-                        gidx: gidx(cand, p) as u32,
-                        pos: p as u32,
-                    }));
                 };
                 let len = keys.len();
                 for o in 0..len {
@@ -1461,15 +1464,7 @@ impl<'a, R: Rows> Engine<'a, R> {
                     }
                     let p = c * per_task + o;
                     if slot.is_current(lambda, nsel) {
-                        if key > low {
-                            low = key;
-                            lower.fetch_max(key_ord(low), AtomicOrdering::Relaxed);
-                        }
-                        best = best.max(Some(Entry {
-                            score: key,
-                            gidx: gidx(cand, p) as u32,
-                            pos: p as u32,
-                        }));
+                        take(key, p, &mut low, &mut best);
                         continue;
                     }
                     match refresher.settle(p, &slots[o], &mut keys[o], low) {
