@@ -288,3 +288,48 @@ def test_index_properties(rng):
     idx = select2plan.MemoryIndex(e, metric="dot", dtype="float16")
     assert len(idx) == 100 and idx.dim == 12 and idx.metric == "dot" and idx.dtype == "float16"
     assert "rows=100" in repr(idx)
+
+
+def test_lazy_floor_counts_the_rows_the_first_pick_cannot_rule_out(monkeypatch):
+    """benches/mmr_lazy_floor.py's lower bound: the rows it counts as touched after pick 1 are
+    exactly those whose score with the first pick reaches some later pick's score (counted
+    directly here), and its ideal lazy greedy updates each of them at least once."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    benches = Path(__file__).resolve().parents[1] / "benches"
+    monkeypatch.syspath_prepend(str(benches))
+    spec = importlib.util.spec_from_file_location("mmr_lazy_floor", benches / "mmr_lazy_floor.py")
+    assert spec is not None and spec.loader is not None
+    bench = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, spec.name, bench)
+    spec.loader.exec_module(bench)
+    e, q = bench.MEMORIES["episodes-0.03"](4000, 48, 3)
+    lam = 0.5
+    for k in (2, 8, 30):
+        rows, updates = bench.lazy_floor(e, q, k, lam)
+        idx = np.asarray(select2plan.mmr(e, q, k, lam)[0])
+        rel, sims = e @ q, e @ e[idx].T
+        sc = bench.pick_scores(rel, sims, idx, lam)
+        # Keys are exact after the second pass: the rows to count are those whose score with
+        # pick 0 reaches the score of some pick from the third on (the first two excluded).
+        first = lam * rel - (1 - lam) * sims[:, 0]
+        first[idx[:2]] = -np.inf
+        want = int(np.sum(first >= np.min(sc[2:]))) if k > 2 else 0
+        assert rows == want
+        # The ideal greedy's updates, row by row: a row's key is exact when last updated, and
+        # it is updated at every step whose pick's score its key reaches, until it is picked.
+        when = {int(p): t for t, p in enumerate(idx)}
+        exact = lam * rel[:, None] - (1 - lam) * np.maximum.accumulate(sims, axis=1)
+        n_updates = 0
+        for x in range(len(e)):
+            key = exact[x, 0]
+            for t in range(2, min(k, when.get(x, k) + 1)):
+                if key >= sc[t]:
+                    n_updates += 1
+                    key = exact[x, t - 1]
+        assert updates == n_updates
+        assert rows <= updates <= rows * (k - 2)
+    # More picks, lower scores to rule out against: never fewer rows.
+    assert bench.lazy_floor(e, q, 30, lam)[0] >= bench.lazy_floor(e, q, 8, lam)[0]
